@@ -110,7 +110,7 @@ class Saturation:
 def fault_rates(fault: ActuatorFault, t_s: ArrayLike) -> NDArray[np.float64]:
     """Diagonal of mu at time(s) ``t_s``: shape ``t.shape + (2,)``, each entry in [0, 1]."""
     t = np.asarray(t_s, dtype=float)
-    out = np.zeros(t.shape + (N_INPUTS,))
+    out = np.zeros((*t.shape, N_INPUTS))
     if fault.kind == FaultKind.NONE:
         return out
     active = (t >= fault.start_s)[..., None]
