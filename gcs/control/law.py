@@ -1,0 +1,160 @@
+"""The FRFTC consensus law (16)/(17)/(20) and the formation feasibility condition (18).
+
+For followers ``1..N`` with observer states ``xhat_i``, the leader's estimate ``xhat_0`` and
+formation vectors ``h_i``:
+
+    Phi_i = xhat_i - xhat_0 - h_i
+    u     = (H (x) K) Phi + q1 + q2,        H = L_G + Delta (12)
+    q1_i  = -Bhat (A h_i - hdot_i)           (formation compensation, (18))
+    q2_i  = U vhat_i                         (leader feedforward from the distributed observer)
+
+Row ``i`` of ``(H (x) K) Phi`` is ``K [sum_j a_ij (Phi_i - Phi_j) + a_i0 Phi_i]``: only pinned
+followers (``a_i0 > 0``) use ``xhat_0``; the neighbour part needs no leader information. An
+isolated follower (zero row in H) gets ``u_i = q1_i + q2_i``, its own feedforward only.
+
+``Bhat`` is the left inverse of B (``Bhat B = I``, the Moore-Penrose pseudo-inverse for a full
+column rank B) and ``Bbar`` an orthonormal basis of the left null space (``Bbar B = 0``); together
+they form the non-singular ``B' = [Bhat; Bbar]`` of the paper. (The paper's (20) prints ``Bbar``
+in ``q1``; the compensation that satisfies ``B q1 + A h - hdot = 0`` is the ``Bhat`` one.)
+
+Vectorized: ``xhat[..., N, n]``, ``xhat0[..., n]``, ``h[..., N, n]``, ``vhat[..., N, q]``, ``H``
+either dense ``[..., N, N]`` or a ``scipy.sparse`` matrix (no batch axis) for large sparse graphs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+from numpy.typing import ArrayLike, NDArray
+
+F64 = NDArray[np.float64]
+
+
+class FormationError(ValueError):
+    """A formation vector that violates the feasibility condition (18)."""
+
+
+def input_split(b: ArrayLike) -> tuple[F64, F64]:
+    """``(Bhat, Bbar)``: left inverse (m x n) and left null-space basis ((n-m) x n) of B (n x m)."""
+    b_ = np.asarray(b, dtype=float)
+    if b_.ndim != 2:
+        raise ValueError(f"B must be a matrix, got shape {b_.shape}")
+    if np.linalg.matrix_rank(b_) < b_.shape[1]:
+        raise ValueError("B must have full column rank (Assumption 1)")
+    bhat = np.linalg.pinv(b_)
+    bbar = scipy.linalg.null_space(b_.T).T
+    return np.asarray(bhat), np.asarray(bbar)
+
+
+def formation_residual(a: ArrayLike, b: ArrayLike, h: ArrayLike, hdot: ArrayLike | None = None) -> F64:
+    """``Bbar (A h_i - hdot_i)`` per follower: shape ``h.shape[:-1] + (n - m,)``."""
+    a_ = np.asarray(a, dtype=float)
+    h_ = np.asarray(h, dtype=float)
+    hd = np.zeros_like(h_) if hdot is None else np.broadcast_to(np.asarray(hdot, dtype=float), h_.shape)
+    _, bbar = input_split(b)
+    return np.asarray((h_ @ a_.T - hd) @ bbar.T)
+
+
+def check_formation(plant: Any, h: ArrayLike, hdot: ArrayLike | None = None, tol: float = 1e-9) -> None:
+    """Raise :class:`FormationError` when (18) ``Bbar (A h_i - hdot_i) = 0`` fails for a follower.
+
+    ``h`` is ``(N, n)`` (row ``k`` is follower ``k + 1``); ``hdot`` defaults to zero (a fixed
+    formation). The tolerance is relative to ``max(1, |A h_i - hdot_i|)``.
+    """
+    h_ = np.atleast_2d(np.asarray(h, dtype=float))
+    n = np.asarray(plant.A).shape[0]
+    if h_.ndim != 2 or h_.shape[1] != n:
+        raise FormationError(f"formation vectors must have shape (N, {n}), got {h_.shape}")
+    hd = np.zeros_like(h_) if hdot is None else np.atleast_2d(np.asarray(hdot, dtype=float))
+    if hd.shape != h_.shape:
+        raise FormationError(f"hdot must have the shape of h {h_.shape}, got {hd.shape}")
+    res = formation_residual(plant.A, plant.B, h_, hd)
+    drive = np.linalg.norm(h_ @ np.asarray(plant.A, float).T - hd, axis=-1)
+    for k in range(h_.shape[0]):
+        r = float(np.linalg.norm(res[k]))
+        if r > tol * max(1.0, float(drive[k])):
+            raise FormationError(
+                f"formation vector of follower {k + 1} violates feasibility condition (18): "
+                f"|Bbar (A h - hdot)| = {r:.3g} (residual {np.round(res[k], 6).tolist()}); "
+                "the input cannot compensate A h - hdot outside the range of B"
+            )
+
+
+def formation_compensation(a: ArrayLike, bhat: ArrayLike, h: ArrayLike, hdot: ArrayLike | None = None) -> F64:
+    """``q1_i = -Bhat (A h_i - hdot_i)`` for ``h[..., N, n]``."""
+    h_ = np.asarray(h, dtype=float)
+    drive = h_ @ np.asarray(a, float).T
+    if hdot is not None:
+        drive = drive - np.asarray(hdot, dtype=float)
+    return np.asarray(-(drive @ np.asarray(bhat, float).T))
+
+
+def consensus_term(h_graph: Any, k: ArrayLike, phi: ArrayLike) -> F64:
+    """``(H (x) K) Phi`` for ``Phi[..., N, n]``: row i is ``K sum_j H_ij Phi_j``.
+
+    Computed as ``H (Phi K^T)`` (N x N times N x m: cheaper than ``(H Phi) K^T``). ``h_graph``
+    may be a dense array ``[..., N, N]`` or a scipy sparse matrix (then ``Phi`` is ``(N, n)``).
+    """
+    pk = np.asarray(phi, dtype=float) @ np.asarray(k, float).T
+    if scipy.sparse.issparse(h_graph):
+        return np.asarray(h_graph @ pk)
+    return np.asarray(np.asarray(h_graph) @ pk)
+
+
+@dataclass(frozen=True, eq=False)
+class ConsensusLaw:
+    """Precomputed law: gain ``K`` (m x n), feedforward ``U`` (m x q), ``A`` and ``Bhat``."""
+
+    K: F64
+    U: F64
+    A: F64
+    Bhat: F64
+
+    @staticmethod
+    def build(plant: Any, k: ArrayLike, u_ff: ArrayLike) -> ConsensusLaw:
+        a = np.asarray(plant.A, dtype=float)
+        b = np.asarray(plant.B, dtype=float)
+        k_ = np.asarray(k, dtype=float)
+        u_ = np.asarray(u_ff, dtype=float)
+        if k_.shape != (b.shape[1], a.shape[0]):
+            raise ValueError(f"K must be {b.shape[1]}x{a.shape[0]}, got {k_.shape}")
+        if u_.ndim != 2 or u_.shape[0] != b.shape[1]:
+            raise ValueError(f"U must have {b.shape[1]} rows, got shape {u_.shape}")
+        bhat, _ = input_split(b)
+        return ConsensusLaw(k_, u_, a, bhat)
+
+    def feedforward(self, h: ArrayLike, vhat: ArrayLike, hdot: ArrayLike | None = None) -> F64:
+        """``q = q1 + q2`` per follower: the input an isolated follower still gets."""
+        q1 = formation_compensation(self.A, self.Bhat, h, hdot)
+        return np.asarray(q1 + np.asarray(vhat, dtype=float) @ self.U.T)
+
+    def __call__(
+        self,
+        h_graph: Any,
+        xhat: ArrayLike,
+        xhat0: ArrayLike,
+        h: ArrayLike,
+        vhat: ArrayLike,
+        hdot: ArrayLike | None = None,
+        q1: ArrayLike | None = None,
+    ) -> F64:
+        """Inputs ``u[..., N, m]`` of all followers. ``q1`` may be passed precomputed (fixed h)."""
+        phi = (
+            np.asarray(xhat, dtype=float)
+            - np.asarray(xhat0, dtype=float)[..., None, :]
+            - np.asarray(h, float)
+        )
+        u = consensus_term(h_graph, self.K, phi)
+        q1_ = formation_compensation(self.A, self.Bhat, h, hdot) if q1 is None else np.asarray(q1, float)
+        return np.asarray(u + q1_ + np.asarray(vhat, dtype=float) @ self.U.T)
+
+
+def leader_input(k: ArrayLike, x_ref: ArrayLike, u_ff: ArrayLike, xhat0: ArrayLike, v: ArrayLike) -> F64:
+    """Leader's tracking law ``u0 = K (xhat0 - X v) + U v`` for ``xhat0[..., n]``, ``v[..., q]``."""
+    v_ = np.asarray(v, dtype=float)
+    err = np.asarray(xhat0, dtype=float) - v_ @ np.asarray(x_ref, float).T
+    return np.asarray(err @ np.asarray(k, float).T + v_ @ np.asarray(u_ff, float).T)
