@@ -25,6 +25,7 @@ __all__ = [
     "exosystem",
     "linearize",
     "paper_plant",
+    "undetectable_modes",
 ]
 
 # Diagonal of D_a (Table 2 saturation bounds): |P| <= 45 N, |beta_B| <= 1 rad.
@@ -199,7 +200,7 @@ def _rank(M: np.ndarray) -> int:
     return int(np.sum(s > _RANK_RTOL * max(1.0, s[0])))
 
 
-def _undetectable_modes(A: np.ndarray, C: np.ndarray) -> list[complex]:
+def undetectable_modes(A: np.ndarray, C: np.ndarray) -> list[complex]:
     """Eigenvalues with Re >= 0 that fail the PBH test ``rank [sI - A; C] = n``."""
     n = A.shape[0]
     bad: list[complex] = []
@@ -225,7 +226,7 @@ def check_assumption1(plant: Plant) -> None:
     rc = _rank(controllability_matrix(A, B))
     if rc < plant.n:
         problems.append(f"(A,B) not controllable (controllability matrix rank {rc} < n = {plant.n})")
-    bad = _undetectable_modes(A, C)
+    bad = undetectable_modes(A, C)
     if bad:
         modes = ", ".join(f"{s.real:.4g}{s.imag:+.4g}j" for s in bad)
         problems.append(f"(A,C) not detectable (unobservable modes with Re >= 0: {modes})")
