@@ -1,0 +1,408 @@
+"""Autopilot of the simulated plane (pure): modes, guidance to (P, beta), failsafes.
+
+Output is the actuator command BEFORE faults; :mod:`vehicle_sim.faults` acts on it afterwards.
+Time is injected: every method takes the vehicle time ``t_s``.
+
+Modes (ArduPlane numbers, :class:`protocol.mavlink.PlaneMode`)
+--------------------------------------------------------------
+* MANUAL (0): trim command, ``P = cruise_thrust_n`` (10 N), ``beta = 0``: straight flight converging to V0.
+* LOITER (12): circle the point where LOITER was entered at ``WP_LOITER_RAD`` (positive clockwise, as
+  ArduPlane) at the cruise airspeed (``AIRSPEED_CRUISE`` or the last DO_CHANGE_SPEED).
+* RTL (11): fly to home (the NED origin) and loiter there at ``WP_LOITER_RAD`` (ArduPlane's RTL with
+  ``RTL_RADIUS = 0``; the altitude is held, there is no vertical channel).
+* GUIDED (15): on entry (and until the first setpoint) loiter at the entry point, like ArduPlane's
+  ``ModeGuided::_enter`` (guided WP = current location). Then, per accepted setpoint:
+
+  - position + velocity (``|v| >= 1 m/s``), or velocity only: track the moving reference (below);
+  - position only (or ``|v| < 1 m/s``, a fixed wing cannot hover): loiter at that point (also what
+    MAV_CMD_DO_REPOSITION does);
+  - the down component and the yaw fields are ignored (altitude held, heading follows the velocity).
+
+Tracking law (GUIDED stream)
+----------------------------
+The reference is extrapolated from the last setpoint over its age (``p + v dt + a dt^2/2``, at most
+1 s), so 50 Hz setpoints are flown smoothly at 100 Hz. With ``e_p = p_sp - p``::
+
+    v_des = v_sp + sat_15mps(k_p e_p)                    k_p = 0.3 1/s
+    a_t   = a_ff . t + k_v (|v_des| - V)                 k_v = 0.8 1/s   (along track)
+    r     = (a_ff . n) / V + k_v wrap(chi(v_des) - chi)  (turn rate, NED yaw rate, rad/s)
+
+(t, n: unit tangent and right normal of the velocity, chi: NED course). For small errors this is the
+linear law ``a = a_ff + k_v k_p e_p + k_v (v_sp - v)``: a second-order loop per axis with
+``omega_n = sqrt(0.24) = 0.49 rad/s`` and damping 0.82; the polar form keeps a sensible turn for
+errors of any size (a reference behind the plane makes it turn, not stall). ``|v_des|`` is clamped
+to [AIRSPEED_MIN, AIRSPEED_MAX]. Without acceleration feedforward in the setpoint, ``a_ff`` is
+estimated from consecutive velocity setpoints (finite difference, first-order filter of 0.2 s),
+otherwise a 200 m circle would need a 65 m steady position error to supply the centripetal
+acceleration by feedback alone.
+
+Actuator mapping (inverts the model of :mod:`vehicle_sim.dynamics`)::
+
+    P    = clip(m a_t + X(V, beta), 0, thrust_max_n = 45 N)
+    beta = clip(-m V r / (P + Y_beta), +-1 rad)          (psi_V' = -r)
+
+so the largest turn rate is ``(P + Y_beta) / (m V)`` = 0.32 rad/s at V0 (radius 99 m), and the
+along-track acceleration lies in [-X/m, (45 N - X)/m] = [-1, +3.5] m/s^2 at V0 (no reverse thrust).
+
+Failsafes (ArduPlane semantics)
+-------------------------------
+* GUIDED setpoint timeout: once a velocity/acceleration setpoint stream has started in the current
+  GUIDED session, no setpoint for more than ``GUID_TIMEOUT`` s switches to LOITER at the current
+  position (events ``guided_timeout`` and ``mode``). Before the first setpoint, and for position-only
+  targets, there is no timeout (ArduPilot applies GUID_TIMEOUT to velocity/acceleration/attitude
+  control only). To resume, the GCS sets GUIDED again.
+* GCS failsafe: with ``FS_GCS_ENABL = 1``, armed, and once a HEARTBEAT from ``MAV_GCS_SYSID`` has been
+  seen (ArduPlane does not trigger before it has heard the GCS), no such heartbeat for more than
+  ``FS_LONG_TIMEOUT`` s triggers the long failsafe (event ``failsafe``), action ``FS_LONG_ACTN``:
+
+  - 1 RTL: switch to RTL (unless already in RTL);
+  - 0 continue: GUIDED/LOITER/RTL continue (ArduPlane continues "auto" modes), MANUAL -> RTL;
+  - 2 glide: ArduPlane switches to FBWA with the throttle closed; FBWA is not simulated, so the
+    vehicle holds a LOITER at its current position instead (a hold without going home).
+
+  When heartbeats return the failsafe clears (event ``failsafe_clear``) and, as ArduPlane's
+  ``failsafe_long_off_event`` does, the mode is NOT restored: the vehicle stays in the failsafe mode
+  until the operator/GCS changes it. Setting ``FS_GCS_ENABL = 0`` while active clears it too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol import mavlink as pm
+from protocol.mavlink import PlaneMode
+from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState
+from vehicle_sim.params import ParamStore
+
+__all__ = [
+    "MIN_LOITER_RADIUS_M",
+    "Autopilot",
+    "GuidanceGains",
+    "Setpoint",
+    "VehicleEvent",
+]
+
+#: MAV_SEVERITY numbers (MAVLink common.xml).
+SEV_CRITICAL = 2
+SEV_WARNING = 4
+SEV_NOTICE = 5
+SEV_INFO = 6
+
+#: Loiter radii below this are flown at this radius (m).
+MIN_LOITER_RADIUS_M = 10.0
+#: Below this setpoint speed (m/s) a position+velocity setpoint is a loiter target.
+HOVER_SPEED_MPS = 1.0
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A GUIDED setpoint in local NED (the fields a SET_POSITION_TARGET_LOCAL_NED type mask enables).
+
+    ``None`` means "ignored". The down components and ``yaw_rad`` are recorded but not flown.
+    """
+
+    pos_ned_m: Vec3 | None
+    vel_ned_mps: Vec3 | None
+    acc_ned_mps2: Vec3 | None
+    yaw_rad: float | None = None
+
+
+@dataclass(frozen=True)
+class VehicleEvent:
+    """Something the operator should hear about: ``text`` (<= 50 chars) fits a STATUSTEXT."""
+
+    t_s: float
+    kind: str
+    text: str
+    severity: int
+
+    def __post_init__(self) -> None:
+        if len(self.text) > 50:
+            object.__setattr__(self, "text", self.text[:50])
+
+
+@dataclass(frozen=True)
+class GuidanceGains:
+    """Guidance gains and limits (see module doc)."""
+
+    #: k_p: velocity correction per metre of position error (1/s).
+    pos_gain_1ps: float = 0.3
+    #: k_v: acceleration per m/s of speed error and turn rate per rad of course error (1/s).
+    vel_gain_1ps: float = 0.8
+    #: Largest velocity correction from the position error (m/s).
+    max_pos_correction_mps: float = 15.0
+    #: Loiter: course offset atan(radial error / L) toward the circle (m).
+    loiter_lookahead_m: float = 80.0
+    #: Filter time constant of the acceleration estimated from velocity setpoints (s).
+    acc_estimate_tau_s: float = 0.2
+    #: Setpoints are extrapolated at most this long (s).
+    max_extrapolation_s: float = 1.0
+    #: Sideslip command limit (rad): the paper's saturation bound.
+    beta_max_rad: float = 1.0
+
+
+@dataclass(frozen=True)
+class _Stream:
+    """A setpoint being tracked: reference at time ``t_s`` and its acceleration (given or estimated)."""
+
+    t_s: float
+    pos: tuple[float, float] | None
+    vel: tuple[float, float]
+    acc: tuple[float, float]
+    acc_given: bool
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _finite(v: Vec3 | None) -> bool:
+    return v is not None and len(v) >= 2 and all(math.isfinite(float(c)) for c in v[:2])
+
+
+class Autopilot:
+    """Mode logic, failsafes and guidance of one vehicle. Mutable, pure (no I/O, injected time)."""
+
+    def __init__(
+        self,
+        params: ParamStore,
+        airframe: AirframeParams = DEFAULT_AIRFRAME,
+        gains: GuidanceGains | None = None,
+        home_ne_m: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        self.params = params
+        self.airframe = airframe
+        self.gains = gains if gains is not None else GuidanceGains()
+        self.home_ne_m = home_ne_m
+        self.mode: int = int(PlaneMode.GUIDED)
+        self.armed = True
+        self.loiter_center_ne_m: tuple[float, float] = (0.0, 0.0)
+        self.target_speed_mps: float | None = None  # DO_CHANGE_SPEED; None = AIRSPEED_CRUISE
+        self.setpoint: Setpoint | None = None
+        self._stream: _Stream | None = None
+        self._last_setpoint_t: float | None = None
+        self._gcs_last_hb_t: float | None = None
+        self.gcs_failsafe = False
+        self.guided_timed_out = False
+        self._last_beta = 0.0
+
+    # ----------------------------------------------------------------------------- mode control
+
+    def reset_position_targets(self, state: PlaneState) -> None:
+        """Initial GUIDED loiter around the current position (used at start-up)."""
+        self.loiter_center_ne_m = (state.north_m, state.east_m)
+        self.setpoint = None
+        self._stream = None
+        self._last_setpoint_t = None
+
+    def set_mode(self, mode: int, t_s: float, state: PlaneState, reason: str = "") -> list[VehicleEvent]:
+        """Enter ``mode`` (caller checked it is supported). Same mode again: no re-entry, no event."""
+        mode = int(mode)
+        if mode == self.mode:
+            return []
+        self.mode = mode
+        self.guided_timed_out = False
+        if mode in (PlaneMode.GUIDED, PlaneMode.LOITER):
+            self.reset_position_targets(state)
+        elif mode == PlaneMode.RTL:
+            self.loiter_center_ne_m = self.home_ne_m
+            self.setpoint = None
+            self._stream = None
+        else:
+            self.setpoint = None
+            self._stream = None
+        text = f"Mode {pm.mode_name(mode)}" + (f" ({reason})" if reason else "")
+        return [VehicleEvent(t_s, "mode", text, SEV_INFO)]
+
+    def on_setpoint(self, sp: Setpoint, t_s: float) -> bool:
+        """Accept a setpoint in GUIDED only (ArduPilot); refreshes the GUID_TIMEOUT timer."""
+        if self.mode != PlaneMode.GUIDED:
+            return False
+        has_pos = _finite(sp.pos_ned_m)
+        has_vel = _finite(sp.vel_ned_mps)
+        has_acc = _finite(sp.acc_ned_mps2)
+        if not (has_pos or has_vel):
+            return False
+        assert sp.pos_ned_m is not None or sp.vel_ned_mps is not None
+        pos = (float(sp.pos_ned_m[0]), float(sp.pos_ned_m[1])) if has_pos and sp.pos_ned_m else None
+        vel = (float(sp.vel_ned_mps[0]), float(sp.vel_ned_mps[1])) if has_vel and sp.vel_ned_mps else None
+        self.setpoint = sp
+        if vel is None or (pos is not None and math.hypot(*vel) < HOVER_SPEED_MPS):
+            # position target: loiter there, no timeout
+            assert pos is not None
+            self.loiter_center_ne_m = pos
+            self._stream = None
+            self._last_setpoint_t = None
+            return True
+        if has_acc and sp.acc_ned_mps2 is not None:
+            acc = (float(sp.acc_ned_mps2[0]), float(sp.acc_ned_mps2[1]))
+            given = True
+        else:
+            acc, given = self._estimate_acc(vel, t_s)
+        self._stream = _Stream(t_s, pos, vel, acc, given)
+        self._last_setpoint_t = t_s
+        return True
+
+    def _estimate_acc(self, vel: tuple[float, float], t_s: float) -> tuple[tuple[float, float], bool]:
+        prev = self._stream
+        if prev is None:
+            return (0.0, 0.0), False
+        dt = t_s - prev.t_s
+        if not (1e-4 < dt <= 1.0):
+            return prev.acc if 0.0 <= dt <= 1e-4 else (0.0, 0.0), False
+        raw = ((vel[0] - prev.vel[0]) / dt, (vel[1] - prev.vel[1]) / dt)
+        alpha = dt / (self.gains.acc_estimate_tau_s + dt)
+        est = (prev.acc[0] + alpha * (raw[0] - prev.acc[0]), prev.acc[1] + alpha * (raw[1] - prev.acc[1]))
+        return est, False
+
+    def reposition(self, north_m: float, east_m: float, t_s: float, state: PlaneState) -> list[VehicleEvent]:
+        """MAV_CMD_DO_REPOSITION: GUIDED, loiter at (north, east)."""
+        events = self.set_mode(PlaneMode.GUIDED, t_s, state, "reposition")
+        self.loiter_center_ne_m = (float(north_m), float(east_m))
+        self.setpoint = Setpoint((float(north_m), float(east_m), -state.alt_m), None, None)
+        self._stream = None
+        self._last_setpoint_t = None
+        return events
+
+    def on_gcs_heartbeat(self, sysid: int, t_s: float) -> list[VehicleEvent]:
+        if int(sysid) != int(self.params.get(pm.MAV_GCS_SYSID)):
+            return []
+        self._gcs_last_hb_t = t_s
+        if self.gcs_failsafe:
+            self.gcs_failsafe = False
+            return [VehicleEvent(t_s, "failsafe_clear", "GCS Failsafe Cleared", SEV_WARNING)]
+        return []
+
+    # ------------------------------------------------------------------------------- failsafes
+
+    def check_failsafes(self, t_s: float, state: PlaneState) -> list[VehicleEvent]:
+        """Evaluate the GUIDED timeout and the GCS failsafe at ``t_s``."""
+        events: list[VehicleEvent] = []
+        p = self.params
+        if (
+            self.mode == PlaneMode.GUIDED
+            and self._stream is not None
+            and self._last_setpoint_t is not None
+            and t_s - self._last_setpoint_t > p.get(pm.GUID_TIMEOUT)
+        ):
+            events.append(VehicleEvent(t_s, "guided_timeout", "Guided timeout: LOITER", SEV_WARNING))
+            events += self.set_mode(PlaneMode.LOITER, t_s, state, "guided timeout")
+            self.guided_timed_out = True
+        enabled = int(p.get(pm.FS_GCS_ENABL)) == 1
+        if self.gcs_failsafe and not enabled:
+            self.gcs_failsafe = False
+            events.append(VehicleEvent(t_s, "failsafe_clear", "GCS Failsafe disabled", SEV_WARNING))
+        if (
+            enabled
+            and self.armed
+            and not self.gcs_failsafe
+            and self._gcs_last_hb_t is not None
+            and t_s - self._gcs_last_hb_t > p.get(pm.FS_LONG_TIMEOUT)
+        ):
+            self.gcs_failsafe = True
+            events += self._long_failsafe_action(t_s, state)
+        return events
+
+    def _long_failsafe_action(self, t_s: float, state: PlaneState) -> list[VehicleEvent]:
+        action = int(self.params.get(pm.FS_LONG_ACTN))
+        target: int | None
+        if action == 2:
+            target = None if self.mode == PlaneMode.LOITER else int(PlaneMode.LOITER)
+        elif action == 1:
+            target = None if self.mode == PlaneMode.RTL else int(PlaneMode.RTL)
+        else:
+            target = int(PlaneMode.RTL) if self.mode == PlaneMode.MANUAL else None
+        name = pm.mode_name(target if target is not None else self.mode)
+        events = [VehicleEvent(t_s, "failsafe", f"GCS Failsafe On: {name}", SEV_CRITICAL)]
+        if target is not None:
+            events += self.set_mode(target, t_s, state, "GCS failsafe")
+        return events
+
+    # -------------------------------------------------------------------------------- guidance
+
+    def cruise_speed_mps(self) -> float:
+        v = self.target_speed_mps
+        if v is None:
+            v = self.params.get(pm.AIRSPEED_CRUISE)
+        return float(np.clip(v, self.params.get(pm.AIRSPEED_MIN), self.params.get(pm.AIRSPEED_MAX)))
+
+    def command(self, t_s: float, state: PlaneState) -> ActuatorCommand:
+        """Actuator command (before faults) for the current mode at ``t_s``."""
+        af = self.airframe
+        if not self.armed:
+            return ActuatorCommand(0.0, 0.0)
+        if self.mode == PlaneMode.MANUAL:
+            return ActuatorCommand(af.cruise_thrust_n, 0.0)
+        if self.mode == PlaneMode.GUIDED and self._stream is not None:
+            a_t, rate = self._track(t_s, state, self._stream)
+        else:
+            a_t, rate = self._loiter(state, self.loiter_center_ne_m)
+        return self._to_actuators(state, a_t, rate)
+
+    def _track(self, t_s: float, state: PlaneState, s: _Stream) -> tuple[float, float]:
+        g = self.gains
+        dt = float(np.clip(t_s - s.t_s, 0.0, g.max_extrapolation_s))
+        acc = np.asarray(s.acc)
+        vel_sp = np.asarray(s.vel) + acc * dt
+        chi = state.yaw_ned_rad
+        t_hat = np.array([math.cos(chi), math.sin(chi)])
+        n_hat = np.array([-math.sin(chi), math.cos(chi)])
+        v_des = vel_sp
+        if s.pos is not None:
+            pos_sp = np.asarray(s.pos) + np.asarray(s.vel) * dt + 0.5 * acc * dt * dt
+            corr = g.pos_gain_1ps * (pos_sp - np.array([state.north_m, state.east_m]))
+            norm = float(np.hypot(corr[0], corr[1]))
+            if norm > g.max_pos_correction_mps:
+                corr *= g.max_pos_correction_mps / norm
+            v_des = vel_sp + corr
+        speed_des = float(np.clip(np.hypot(v_des[0], v_des[1]), self.params.get(pm.AIRSPEED_MIN),
+                                  self.params.get(pm.AIRSPEED_MAX)))
+        chi_des = math.atan2(v_des[1], v_des[0]) if np.hypot(v_des[0], v_des[1]) > 1e-6 else chi
+        v = max(state.speed_mps, af_guard(self.airframe))
+        a_t = float(acc @ t_hat) + g.vel_gain_1ps * (speed_des - state.speed_mps)
+        rate = float(acc @ n_hat) / v + g.vel_gain_1ps * _wrap(chi_des - chi)
+        return a_t, rate
+
+    def _loiter(self, state: PlaneState, center: tuple[float, float]) -> tuple[float, float]:
+        g = self.gains
+        rad = float(self.params.get(pm.WP_LOITER_RAD))
+        direction = 1.0 if rad >= 0.0 else -1.0  # +1 clockwise seen from above (ArduPlane sign)
+        r_abs = max(abs(rad), MIN_LOITER_RADIUS_M)
+        dn = state.north_m - center[0]
+        de = state.east_m - center[1]
+        d = math.hypot(dn, de)
+        chi = state.yaw_ned_rad
+        v_c = self.cruise_speed_mps()
+        v = max(state.speed_mps, af_guard(self.airframe))
+        if d < 1e-6:
+            chi_des = chi
+            ff = 0.0
+        else:
+            bearing = math.atan2(de, dn)
+            e_r = d - r_abs
+            chi_des = bearing + direction * (0.5 * math.pi + math.atan(e_r / g.loiter_lookahead_m))
+            ff = direction * v / r_abs * max(0.0, 1.0 - abs(e_r) / r_abs)
+        a_t = g.vel_gain_1ps * (v_c - state.speed_mps)
+        rate = ff + g.vel_gain_1ps * _wrap(chi_des - chi)
+        return a_t, rate
+
+    def _to_actuators(self, state: PlaneState, a_t: float, yaw_rate: float) -> ActuatorCommand:
+        af = self.airframe
+        v = max(state.speed_mps, af.min_speed_guard_mps)
+        thrust = af.mass_kg * a_t + af.drag_n(state.speed_mps, self._last_beta)
+        thrust = float(np.clip(thrust, 0.0, af.thrust_max_n))
+        beta = -af.mass_kg * v * yaw_rate / (thrust + af.side_force_n_per_rad)
+        bmax = self.gains.beta_max_rad
+        beta = float(np.clip(beta, -bmax, bmax))
+        self._last_beta = beta
+        return ActuatorCommand(thrust, beta)
+
+
+def af_guard(af: AirframeParams) -> float:
+    """Speed floor (m/s) used when dividing by the airspeed in guidance: the stall speed."""
+    return max(af.stall_speed_mps, af.min_speed_guard_mps)

@@ -1,0 +1,269 @@
+"""Horizontal-plane point-mass model of a fixed-wing UAV: the paper's eq. (2) (pure numpy).
+
+State in the paper's coordinates ``[x, z, v, psi_V]`` with the project frame convention of
+:mod:`protocol.mavlink`: ``x = north``, ``z = east``, ``psi_V = -yaw`` (counter-clockwise positive).
+Input ``u = [P, beta_B]``: thrust P (N) along the velocity and sideslip angle beta_B (rad).
+
+Equations (eq. 2 with y = 0, constant mass, level flight at a fixed altitude)::
+
+    m v'        = P - X(V, beta)                    X = c_D V|V| + c_beta beta^2
+    -m V psi_V' = -P beta + Z_B,   Z_B = -Y_beta beta  =>  psi_V' = (P + Y_beta) beta / (m V)
+    x'          = V cos(psi_V)
+    z'          = -V sin(psi_V)
+
+Aerodynamic closure (eq. 2 leaves X and Z_B open):
+
+* Drag ``c_D = P0 / V0^2`` so that ``(V0, P0, beta = 0)`` is an equilibrium: with the paper's operating
+  point V0 = 10*pi m/s and P0 = 10 N, ``c_D = 0.01013 kg/m`` (the 0.0101 that appears in (38)).
+  ``c_beta`` (N/rad^2) is an optional sideslip drag, 0 by default.
+* Side force ``Z_B = -Y_beta beta``, ``Y_beta = 90 N/rad``: the lateral acceleration is
+  ``a_lat = (P + Y_beta) beta / m`` = 10 m/s^2 per rad at P0. The paper's leader circle (R = 200 m at
+  V0 = 10*pi m/s, a_lat = V0^2 / R = 4.93 m/s^2) then needs ``beta = m V0^2 / (R (P0 + Y_beta))
+  = 0.49 rad``, inside the +-1 rad saturation of Table 2 with margin for feedback, and the largest
+  turn (beta = 1 rad, about 1 g) has a radius of 99 m at V0. (Linearized (38) has B[3,1] = 1, which
+  would mean ``P0 + Y_beta = m V0 = 314 N``; that plane turns the 200 m circle with beta = 0.16 rad.)
+* Altitude is held (no vertical dynamics): ``alt_m`` is constant.
+* Speed guard: the heading equation divides by ``max(V, min_speed_guard_mps)`` (1 m/s) and the
+  speed is kept >= 0 after every step. There is no stall model (lift is not modelled: mg is balanced
+  by the wing in eq. 2's second row); ``stall_speed_mps`` = 12 m/s is reported for telemetry/the
+  autopilot's AIRSPEED_MIN, and below it the vehicle is "stalled" only by flag.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "ActuatorCommand",
+    "AirframeParams",
+    "PlaneState",
+    "analytic_jacobians",
+    "derivatives",
+    "linearize",
+    "step",
+]
+
+Vec = NDArray[np.float64]
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class AirframeParams:
+    """Point-mass airframe. Defaults: the paper's operating point (10 kg, 10*pi m/s, 10 N)."""
+
+    mass_kg: float = 10.0
+    cruise_speed_mps: float = 10.0 * math.pi
+    cruise_thrust_n: float = 10.0
+    #: Y_beta: side force per rad of sideslip, Z_B = -Y_beta * beta (N/rad).
+    side_force_n_per_rad: float = 90.0
+    #: Optional sideslip drag X_beta = c_beta * beta^2 (N/rad^2).
+    sideslip_drag_n_per_rad2: float = 0.0
+    #: Largest thrust the engine gives (N): 100 % throttle.
+    thrust_max_n: float = 45.0
+    #: Informational stall speed (m/s); no lift model, see module doc.
+    stall_speed_mps: float = 12.0
+    #: Floor of V in the heading equation (m/s): no division by ~0.
+    min_speed_guard_mps: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("mass_kg", "cruise_speed_mps", "cruise_thrust_n", "thrust_max_n", "min_speed_guard_mps"):
+            v = getattr(self, name)
+            if not (v > 0.0 and math.isfinite(v)):
+                raise ValueError(f"AirframeParams.{name} must be > 0, got {v}")
+        if self.side_force_n_per_rad < 0.0 or self.sideslip_drag_n_per_rad2 < 0.0:
+            raise ValueError("side force and sideslip drag coefficients must be >= 0")
+
+    @property
+    def drag_coeff_kg_per_m(self) -> float:
+        """c_D = P0 / V0^2 (N s^2/m^2): X = c_D V^2 balances P0 at V0."""
+        return self.cruise_thrust_n / self.cruise_speed_mps**2
+
+    def drag_n(self, speed_mps: float, beta_rad: float = 0.0) -> float:
+        """Drag X(V, beta) (N)."""
+        cd = self.drag_coeff_kg_per_m
+        return cd * speed_mps * abs(speed_mps) + self.sideslip_drag_n_per_rad2 * beta_rad**2
+
+    def lateral_accel_mps2(self, thrust_n: float, beta_rad: float) -> float:
+        """Acceleration normal to the velocity, positive to the left (psi_V rising): (P + Y_beta) beta / m."""
+        return (thrust_n + self.side_force_n_per_rad) * beta_rad / self.mass_kg
+
+    def equilibrium_speed_mps(self, thrust_n: float) -> float:
+        """Straight-flight speed for a constant thrust (beta = 0): sqrt(P / c_D)."""
+        return math.sqrt(max(thrust_n, 0.0) / self.drag_coeff_kg_per_m)
+
+    def turn_beta_rad(self, speed_mps: float, radius_m: float, thrust_n: float | None = None) -> float:
+        """Sideslip for a steady turn of ``radius_m`` at ``speed_mps`` (positive = left turn, psi_V')."""
+        p = self.drag_n(speed_mps) if thrust_n is None else thrust_n
+        return self.mass_kg * speed_mps**2 / (radius_m * (p + self.side_force_n_per_rad))
+
+
+@dataclass(frozen=True)
+class ActuatorCommand:
+    """The paper's input u = [P, beta_B]: thrust (N) and sideslip (rad)."""
+
+    thrust_n: float
+    beta_rad: float
+
+    def as_array(self) -> Vec:
+        return np.array([self.thrust_n, self.beta_rad], dtype=float)
+
+    @staticmethod
+    def from_array(u: NDArray[np.float64] | list[float] | tuple[float, float]) -> ActuatorCommand:
+        a = np.asarray(u, dtype=float).reshape(2)
+        return ActuatorCommand(float(a[0]), float(a[1]))
+
+
+@dataclass(frozen=True)
+class PlaneState:
+    """Vehicle state: NED position (north, east; alt = -down, m), airspeed V (m/s), psi_V (rad).
+
+    ``psi_v_rad`` is the paper's flight-path heading angle (project convention: ``psi_V = -yaw``,
+    counter-clockwise positive); no wind, so airspeed = groundspeed and the course is the heading.
+    """
+
+    north_m: float
+    east_m: float
+    alt_m: float
+    speed_mps: float
+    psi_v_rad: float
+
+    @property
+    def x_m(self) -> float:
+        """The paper's x (= north)."""
+        return self.north_m
+
+    @property
+    def z_m(self) -> float:
+        """The paper's z (= east)."""
+        return self.east_m
+
+    @property
+    def yaw_ned_rad(self) -> float:
+        """NED heading of the velocity, clockwise from north, wrapped to [-pi, pi)."""
+        return _wrap_pi(-self.psi_v_rad)
+
+    @property
+    def heading_deg(self) -> float:
+        """Heading 0..360 deg (VFR_HUD convention)."""
+        return math.degrees(self.yaw_ned_rad) % 360.0
+
+    @property
+    def vel_ned_mps(self) -> tuple[float, float, float]:
+        """(v_north, v_east, v_down) = (V cos psi_V, -V sin psi_V, 0)."""
+        return (self.speed_mps * math.cos(self.psi_v_rad), -self.speed_mps * math.sin(self.psi_v_rad), 0.0)
+
+    @property
+    def pos_ned_m(self) -> tuple[float, float, float]:
+        return (self.north_m, self.east_m, -self.alt_m)
+
+    def as_array(self) -> Vec:
+        """The paper's state vector [x, z, v, psi_V]."""
+        return np.array([self.north_m, self.east_m, self.speed_mps, self.psi_v_rad], dtype=float)
+
+    @staticmethod
+    def from_array(x: NDArray[np.float64] | list[float], alt_m: float = 0.0) -> PlaneState:
+        a = np.asarray(x, dtype=float).reshape(4)
+        return PlaneState(float(a[0]), float(a[1]), float(alt_m), float(a[2]), float(a[3]))
+
+    @staticmethod
+    def from_ned(
+        north_m: float, east_m: float, alt_m: float, speed_mps: float, yaw_ned_rad: float
+    ) -> PlaneState:
+        return PlaneState(north_m, east_m, alt_m, speed_mps, _wrap_pi(-yaw_ned_rad))
+
+
+#: The default airframe (module-level singleton for argument defaults).
+DEFAULT_AIRFRAME = AirframeParams()
+
+
+def _f(x: Vec, u: Vec, p: AirframeParams) -> Vec:
+    v = x[2]
+    psi = x[3]
+    thrust, beta = u[0], u[1]
+    v_guard = max(abs(v), p.min_speed_guard_mps)
+    drag = p.drag_coeff_kg_per_m * v * abs(v) + p.sideslip_drag_n_per_rad2 * beta * beta
+    return np.array(
+        [
+            v * math.cos(psi),
+            -v * math.sin(psi),
+            (thrust - drag) / p.mass_kg,
+            (thrust + p.side_force_n_per_rad) * beta / (p.mass_kg * v_guard),
+        ]
+    )
+
+
+def derivatives(state: PlaneState, cmd: ActuatorCommand, params: AirframeParams = AirframeParams()) -> Vec:
+    """d/dt [x, z, v, psi_V] of eq. (2) (m/s, m/s, m/s^2, rad/s)."""
+    return _f(state.as_array(), cmd.as_array(), params)
+
+
+def step(
+    state: PlaneState, cmd: ActuatorCommand, dt_s: float, params: AirframeParams = AirframeParams()
+) -> PlaneState:
+    """Advance ``dt_s`` seconds with a constant command (classic RK4); speed kept >= 0, psi_V wrapped."""
+    if dt_s < 0.0 or not math.isfinite(dt_s):
+        raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+    if dt_s == 0.0:
+        return state
+    x = state.as_array()
+    u = cmd.as_array()
+    k1 = _f(x, u, params)
+    k2 = _f(x + 0.5 * dt_s * k1, u, params)
+    k3 = _f(x + 0.5 * dt_s * k2, u, params)
+    k4 = _f(x + dt_s * k3, u, params)
+    xn = x + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return PlaneState(float(xn[0]), float(xn[1]), state.alt_m, max(float(xn[2]), 0.0), _wrap_pi(float(xn[3])))
+
+
+def linearize(
+    params: AirframeParams, state: PlaneState, cmd: ActuatorCommand, eps: float = 1e-6
+) -> tuple[Vec, Vec]:
+    """(A, B) at (state, cmd) by central differences, in the paper's [x, z, v, psi_V] and [P, beta]."""
+    x0 = state.as_array()
+    u0 = cmd.as_array()
+    a = np.zeros((4, 4))
+    b = np.zeros((4, 2))
+    for j in range(4):
+        h = eps * max(1.0, abs(x0[j]))
+        dx = np.zeros(4)
+        dx[j] = h
+        a[:, j] = (_f(x0 + dx, u0, params) - _f(x0 - dx, u0, params)) / (2.0 * h)
+    for j in range(2):
+        h = eps * max(1.0, abs(u0[j]))
+        du = np.zeros(2)
+        du[j] = h
+        b[:, j] = (_f(x0, u0 + du, params) - _f(x0, u0 - du, params)) / (2.0 * h)
+    return a, b
+
+
+def analytic_jacobians(params: AirframeParams, state: PlaneState, cmd: ActuatorCommand) -> tuple[Vec, Vec]:
+    """Closed-form (A, B) of this model (eq. 3 with the drag and side-force closure), for V > guard."""
+    m = params.mass_kg
+    v, psi = state.speed_mps, state.psi_v_rad
+    p, beta = cmd.thrust_n, cmd.beta_rad
+    cd = params.drag_coeff_kg_per_m
+    yb = params.side_force_n_per_rad
+    a = np.array(
+        [
+            [0.0, 0.0, math.cos(psi), -v * math.sin(psi)],
+            [0.0, 0.0, -math.sin(psi), -v * math.cos(psi)],
+            [0.0, 0.0, -2.0 * cd * abs(v) / m, 0.0],
+            [0.0, 0.0, -(p + yb) * beta / (m * v * v), 0.0],
+        ]
+    )
+    b = np.array(
+        [
+            [0.0, 0.0],
+            [0.0, 0.0],
+            [1.0 / m, -2.0 * params.sideslip_drag_n_per_rad2 * beta / m],
+            [beta / (m * v), (p + yb) / (m * v)],
+        ]
+    )
+    return a, b

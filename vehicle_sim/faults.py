@@ -1,0 +1,83 @@
+"""SIM_* fault parameters -> the shared actuator fault models of :mod:`protocol.faults` (pure).
+
+Mapping (Table 1/2 of the paper):
+
+* ``SIM_FLT_TYPE`` = :class:`protocol.faults.FaultKind`: 0 none, 1 constant ``(SIM_FLT_MU_P, SIM_FLT_MU_B)``,
+  2 ``mu_P = SIM_FLT_MU_P sin^2(pi t / SIM_FLT_PERIOD)``, ``mu_beta = SIM_FLT_MU_B cos^2(...)``,
+  3 failure (mu = 1 on both channels, the rates are ignored).
+* ``SIM_FLT_START`` (s, vehicle time): the fault acts from that time on. ``0`` means "from now": the
+  start is the vehicle time at which the fault configuration was (re)built, i.e. when a ``SIM_FLT_*``
+  parameter was last set (or the vehicle was created with a fault configured). The sin^2 phase is
+  measured from the vehicle's boot time ``boot_s`` (t = 0 of the paper's ``sin^2(pi t / 20)``).
+* ``SIM_SAT_ENABLE`` = 1: ``Saturation.symmetric(SIM_SAT_P_MAX, SIM_SAT_B_MAX)``, applied before the fault
+  (protocol.faults' actuator chain: ``(1 - mu) * sat(u)``), independent of the fault type.
+* ``SIM_LINK_CUT`` = 1: the communication fault (Table 1 type 4); carried as a flag for the endpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from protocol import mavlink as pm
+from protocol.faults import NO_FAULT, ActuatorFault, FaultKind, Saturation, actuate, fault_rates
+from vehicle_sim.dynamics import ActuatorCommand
+
+__all__ = ["FAULT_PARAM_NAMES", "FaultConfig", "apply"]
+
+#: Parameters whose change rebuilds the fault configuration.
+FAULT_PARAM_NAMES: frozenset[str] = frozenset(
+    {pm.SIM_FLT_TYPE, pm.SIM_FLT_MU_P, pm.SIM_FLT_MU_B, pm.SIM_FLT_PERIOD, pm.SIM_FLT_START,
+     pm.SIM_SAT_ENABLE, pm.SIM_SAT_P_MAX, pm.SIM_SAT_B_MAX, pm.SIM_LINK_CUT}
+)
+
+
+class _ParamSource(Protocol):
+    def get(self, name: str) -> float: ...
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """The actuator fault, the saturation (None = unlimited) and the link-cut flag of one vehicle."""
+
+    fault: ActuatorFault = NO_FAULT
+    saturation: Saturation | None = None
+    link_cut: bool = False
+
+    @staticmethod
+    def from_params(params: _ParamSource, now_s: float = 0.0, boot_s: float = 0.0) -> FaultConfig:
+        """From SIM_* values; ``now_s`` resolves SIM_FLT_START = 0, ``boot_s`` = sin^2 phase origin."""
+        kind = FaultKind(int(params.get(pm.SIM_FLT_TYPE)))
+        start = float(params.get(pm.SIM_FLT_START))
+        start_s = now_s if start == 0.0 else start
+        mu_p = float(params.get(pm.SIM_FLT_MU_P))
+        mu_b = float(params.get(pm.SIM_FLT_MU_B))
+        if kind == FaultKind.NONE:
+            fault = NO_FAULT
+        elif kind == FaultKind.FAILURE:
+            fault = ActuatorFault.failure(start_s=start_s)
+        else:
+            fault = ActuatorFault(
+                kind, (mu_p, mu_b), half_period_s=float(params.get(pm.SIM_FLT_PERIOD)),
+                start_s=start_s, phase_origin_s=boot_s,
+            )
+        sat = None
+        if int(params.get(pm.SIM_SAT_ENABLE)) == 1:
+            p_max = float(params.get(pm.SIM_SAT_P_MAX))
+            sat = Saturation.symmetric(p_max, float(params.get(pm.SIM_SAT_B_MAX)))
+        return FaultConfig(fault, sat, int(params.get(pm.SIM_LINK_CUT)) == 1)
+
+    def rates(self, t_s: float) -> tuple[float, float]:
+        """(mu_P, mu_beta) at vehicle time ``t_s``."""
+        mu = fault_rates(self.fault, t_s)
+        return float(mu[0]), float(mu[1])
+
+    @property
+    def active_kind(self) -> FaultKind:
+        return self.fault.kind
+
+
+def apply(cfg: FaultConfig, cmd: ActuatorCommand, t_s: float) -> ActuatorCommand:
+    """The actuator output at ``t_s``: ``(1 - mu(t)) * sat(cmd)`` (protocol.faults.actuate)."""
+    u = actuate(cfg.fault, cmd.as_array(), t_s, cfg.saturation)
+    return ActuatorCommand(float(u[0]), float(u[1]))

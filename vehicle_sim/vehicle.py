@@ -1,0 +1,295 @@
+"""One simulated plane: the pure facade the MAVLink endpoint drives (no I/O, injected time).
+
+Chain per step: autopilot (mode, failsafes, guidance) -> actuator command -> faults and saturation
+(SIM_* parameters) -> dynamics (RK4). Events (mode changes, failsafes, parameter changes) are
+returned by :meth:`SimVehicle.step`; those raised by calls between steps (set_mode, set_param, ...)
+are queued and returned by the next step.
+
+Time: ``step(t_s, dt_s)`` advances the vehicle from ``t_s - dt_s`` to ``t_s`` (``t_s`` is the caller's
+"now"); steps longer than 20 ms are split into 20 ms sub-steps, each with a fresh autopilot command.
+Failsafes are checked at every sub-step start and at ``t_s``.
+
+Initial state: planes start airborne at the operating point (10*pi m/s), ARMED, in GUIDED, loitering
+around their start position (ArduPlane's GUIDED entry target = current location) until the first
+setpoint: the GCS streams setpoints at once, so no mode change or arming is needed. (ArduPilot SITL
+starts disarmed on the ground; a plane that starts at 31 m/s in the air has no such phase.)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from protocol import mavlink as pm
+from protocol.mavlink import SUPPORTED_MODES, PlaneMode
+from vehicle_sim import dynamics
+from vehicle_sim.autopilot import (
+    SEV_INFO,
+    SEV_NOTICE,
+    SEV_WARNING,
+    Autopilot,
+    GuidanceGains,
+    Setpoint,
+    VehicleEvent,
+)
+from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState
+from vehicle_sim.faults import FAULT_PARAM_NAMES, FaultConfig
+from vehicle_sim.faults import apply as apply_faults
+from vehicle_sim.params import ParamError, ParamStore
+
+__all__ = ["GRAVITY_MPS2", "Setpoint", "SimVehicle", "Telemetry", "VehicleEvent", "line_formation"]
+
+GRAVITY_MPS2 = 9.80665
+#: Longest integration sub-step (s).
+MAX_SUBSTEP_S = 0.02
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """Snapshot for the endpoint's LOCAL_POSITION_NED / GLOBAL_POSITION_INT / ATTITUDE / VFR_HUD.
+
+    ``roll_rad`` is the coordinated-turn bank angle ``atan(V r / g)`` (display only; positive = right
+    turn), ``pitch_rad`` = 0. ``thrust_n``/``beta_rad`` are after faults and saturation,
+    ``thrust_cmd_n``/``beta_cmd_rad`` before. ``failsafe`` is ``"gcs"`` while the GCS failsafe is on.
+    """
+
+    t_s: float
+    pos_ned_m: Vec3
+    vel_ned_mps: Vec3
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    yawspeed_radps: float
+    airspeed_mps: float
+    groundspeed_mps: float
+    heading_deg: float
+    throttle_pct: float
+    thrust_n: float
+    beta_rad: float
+    thrust_cmd_n: float
+    beta_cmd_rad: float
+    mode: int
+    armed: bool
+    setpoint: Setpoint | None
+    link_cut: bool
+    failsafe: str | None
+    alt_m: float = 0.0
+    stalled: bool = False
+
+
+class SimVehicle:
+    """A simulated ArduPlane-like vehicle (see module doc for time and initial-state conventions)."""
+
+    def __init__(
+        self,
+        sysid: int,
+        params: ParamStore | None = None,
+        initial: PlaneState | None = None,
+        airframe: AirframeParams = DEFAULT_AIRFRAME,
+        t0_s: float = 0.0,
+        gains: GuidanceGains | None = None,
+    ) -> None:
+        if not (1 <= int(sysid) <= 255):
+            raise ValueError(f"sysid must be in 1..255, got {sysid}")
+        self.sysid = int(sysid)
+        self.params = params if params is not None else ParamStore()
+        self.params.set(pm.SYSID_THISMAV, self.sysid)
+        self.airframe = airframe
+        self.state = initial if initial is not None else PlaneState(
+            0.0, 0.0, 100.0, airframe.cruise_speed_mps, 0.0
+        )
+        self.t_s = float(t0_s)
+        self.boot_s = float(t0_s)
+        self.autopilot = Autopilot(self.params, airframe, gains)
+        self.autopilot.reset_position_targets(self.state)
+        self._pending: list[VehicleEvent] = []
+        self._faults = FaultConfig.from_params(self.params, now_s=self.t_s, boot_s=self.boot_s)
+        trim = ActuatorCommand(airframe.cruise_thrust_n, 0.0)
+        self._cmd = trim
+        self._applied = trim
+        self._param_time: float | None = None
+        self.params.subscribe(self._on_param)
+
+    # ---------------------------------------------------------------------------------- state
+
+    @property
+    def mode(self) -> int:
+        return self.autopilot.mode
+
+    @property
+    def armed(self) -> bool:
+        return self.autopilot.armed
+
+    @property
+    def link_cut(self) -> bool:
+        return self._faults.link_cut
+
+    @property
+    def faults(self) -> FaultConfig:
+        return self._faults
+
+    @property
+    def last_command(self) -> ActuatorCommand:
+        """Autopilot output of the last sub-step (before faults)."""
+        return self._cmd
+
+    @property
+    def last_applied(self) -> ActuatorCommand:
+        """Actuator output of the last sub-step (after faults and saturation)."""
+        return self._applied
+
+    # ----------------------------------------------------------------------------------- step
+
+    def step(self, t_s: float, dt_s: float) -> list[VehicleEvent]:
+        """Advance from ``t_s - dt_s`` to ``t_s``; returns the events since the previous step."""
+        if not (math.isfinite(t_s) and math.isfinite(dt_s)) or dt_s < 0.0:
+            raise ValueError(f"step needs finite t_s and dt_s >= 0, got t_s={t_s}, dt_s={dt_s}")
+        events, self._pending = self._pending, []
+        n = max(1, math.ceil(dt_s / MAX_SUBSTEP_S - 1e-9)) if dt_s > 0.0 else 0
+        h = dt_s / n if n else 0.0
+        t_start = t_s - dt_s
+        ap = self.autopilot
+        for k in range(n):
+            tk = t_start + k * h
+            events += ap.check_failsafes(tk, self.state)
+            self._cmd = ap.command(tk, self.state)
+            self._applied = apply_faults(self._faults, self._cmd, tk)
+            self.state = dynamics.step(self.state, self._applied, h, self.airframe)
+        self.t_s = t_s
+        events += ap.check_failsafes(t_s, self.state)
+        return events
+
+    def telemetry(self) -> Telemetry:
+        st = self.state
+        af = self.airframe
+        psi_dot = float(dynamics.derivatives(st, self._applied, af)[3])
+        yaw_rate = -psi_dot
+        v = st.speed_mps
+        return Telemetry(
+            t_s=self.t_s,
+            pos_ned_m=st.pos_ned_m,
+            vel_ned_mps=st.vel_ned_mps,
+            roll_rad=math.atan(v * yaw_rate / GRAVITY_MPS2),
+            pitch_rad=0.0,
+            yaw_rad=st.yaw_ned_rad,
+            yawspeed_radps=yaw_rate,
+            airspeed_mps=v,
+            groundspeed_mps=v,
+            heading_deg=st.heading_deg,
+            throttle_pct=min(100.0, max(0.0, 100.0 * self._applied.thrust_n / af.thrust_max_n)),
+            thrust_n=self._applied.thrust_n,
+            beta_rad=self._applied.beta_rad,
+            thrust_cmd_n=self._cmd.thrust_n,
+            beta_cmd_rad=self._cmd.beta_rad,
+            mode=self.mode,
+            armed=self.armed,
+            setpoint=self.autopilot.setpoint if self.mode == PlaneMode.GUIDED else None,
+            link_cut=self.link_cut,
+            failsafe="gcs" if self.autopilot.gcs_failsafe else None,
+            alt_m=st.alt_m,
+            stalled=v < af.stall_speed_mps,
+        )
+
+    # ------------------------------------------------------------------------------- commands
+
+    def set_mode(self, mode: int, t_s: float) -> bool:
+        """Switch mode; False (and no change) for modes not in SUPPORTED_MODES."""
+        try:
+            pmode = PlaneMode(int(mode))
+        except ValueError:
+            return False
+        if pmode not in SUPPORTED_MODES:
+            return False
+        self._pending += self.autopilot.set_mode(int(pmode), t_s, self.state)
+        return True
+
+    def arm(self, armed: bool, t_s: float, force: bool = False) -> bool:
+        """Arm/disarm. Disarming in flight (above stall speed) needs ``force``, as ArduPlane refuses it.
+
+        A disarmed plane has its motor stopped and flies straight (P = 0, beta = 0); failsafes are off.
+        """
+        armed = bool(armed)
+        if armed == self.autopilot.armed:
+            return True
+        if not armed and not force and self.state.speed_mps >= self.airframe.stall_speed_mps:
+            return False
+        self.autopilot.armed = armed
+        self._pending.append(VehicleEvent(t_s, "arm", "Armed" if armed else "Disarmed", SEV_NOTICE))
+        return True
+
+    def on_setpoint(self, sp: Setpoint, t_s: float) -> bool:
+        """A SET_POSITION_TARGET_LOCAL_NED: accepted only in GUIDED; refreshes the GUID_TIMEOUT timer."""
+        return self.autopilot.on_setpoint(sp, t_s)
+
+    def on_gcs_heartbeat(self, sysid: int, t_s: float) -> None:
+        """A HEARTBEAT from a GCS; only MAV_GCS_SYSID counts for the GCS failsafe."""
+        self._pending += self.autopilot.on_gcs_heartbeat(sysid, t_s)
+
+    def reposition(self, north_m: float, east_m: float, alt_m: float | None, t_s: float) -> bool:
+        """MAV_CMD_DO_REPOSITION: switch to GUIDED and loiter at (north, east). Altitude is held (ignored)."""
+        if not (math.isfinite(north_m) and math.isfinite(east_m)):
+            return False
+        self._pending += self.autopilot.reposition(north_m, east_m, t_s, self.state)
+        return True
+
+    def change_speed(self, speed_mps: float) -> bool:
+        """MAV_CMD_DO_CHANGE_SPEED: cruise airspeed (LOITER/RTL/guided loiter), AIRSPEED_MIN..MAX."""
+        p = self.params
+        if not (math.isfinite(speed_mps) and p.get(pm.AIRSPEED_MIN) <= speed_mps <= p.get(pm.AIRSPEED_MAX)):
+            return False
+        self.autopilot.target_speed_mps = float(speed_mps)
+        return True
+
+    def set_param(self, name: str, value: float, t_s: float) -> float:
+        """PARAM_SET: validate and store (ParamError if invalid); fault parameters act at once."""
+        spec = self.params.spec(name)
+        if spec.name == pm.SYSID_THISMAV and round(float(value)) != self.sysid:
+            raise ParamError(f"{pm.SYSID_THISMAV} is read-only in the simulator (is {self.sysid})")
+        self._param_time = t_s
+        try:
+            return self.params.set(spec.name, value)
+        finally:
+            self._param_time = None
+
+    def _on_param(self, name: str, value: float) -> None:
+        t = self._param_time if self._param_time is not None else self.t_s
+        self._pending.append(VehicleEvent(t, "param", f"{name} = {value:g}"[:50], SEV_INFO))
+        if name in FAULT_PARAM_NAMES:
+            was_cut = self._faults.link_cut
+            self._faults = FaultConfig.from_params(self.params, now_s=t, boot_s=self.boot_s)
+            if self._faults.link_cut != was_cut:
+                text = "SIM link cut" if self._faults.link_cut else "SIM link restored"
+                self._pending.append(VehicleEvent(t, "link_cut", text, SEV_WARNING))
+
+
+def line_formation(
+    count: int,
+    spacing_m: float = 10.0,
+    home_alt_m: float = 100.0,
+    speed_mps: float = 10.0 * math.pi,
+    offsets_xz_m: Sequence[tuple[float, float]] | None = None,
+) -> list[PlaneState]:
+    """Initial states of the paper's formation: index 0 = leader (sysid 1), then followers 1..count-1.
+
+    The leader is at the origin heading along the paper's x (north, psi_V = 0) at the operating speed;
+    follower i sits at ``x_0 + h_i`` with ``h_i = (spacing i, spacing i)`` in the paper's (x, z), i.e.
+    ``spacing*i`` m north (ahead of the leader, along its track) and ``spacing*i`` m east (to its right):
+    a right echelon. ``offsets_xz_m`` overrides the offsets (one (x, z) pair per follower).
+    """
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    if offsets_xz_m is not None and len(offsets_xz_m) != count - 1:
+        raise ValueError(f"offsets_xz_m needs {count - 1} entries, got {len(offsets_xz_m)}")
+    states = []
+    for i in range(count):
+        if i == 0:
+            dx, dz = 0.0, 0.0
+        elif offsets_xz_m is not None:
+            dx, dz = offsets_xz_m[i - 1]
+        else:
+            dx, dz = spacing_m * i, spacing_m * i
+        states.append(PlaneState(float(dx), float(dz), float(home_alt_m), float(speed_mps), 0.0))
+    return states
