@@ -133,7 +133,7 @@ def make_codec(
         raise ValueError(f"link_id must be in 0..255, got {link_id}")
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     mav.robust_parsing = True
-    if mavlink2.WIRE_PROTOCOL_VERSION != "2.0" or mav.WIRE_PROTOCOL_VERSION != "2.0":
+    if mavlink2.WIRE_PROTOCOL_VERSION != "2.0" or mav.protocol_marker != MAVLINK2_STX:
         raise RuntimeError("pymavlink v20 dialect does not speak MAVLink 2")  # pragma: no cover
     if signing_key is not None:
         key = bytes(signing_key)
@@ -179,7 +179,7 @@ class PlaneMode(IntEnum):
     QAUTOTUNE = 22
     QACRO = 23
     THERMAL = 24
-    LOITER_ALT_QLAND = 25
+    LOITERALTQLAND = 25  # pymavlink/MAVProxy spelling
     AUTOLAND = 26
 
 
@@ -189,7 +189,7 @@ SUPPORTED_MODES: frozenset[PlaneMode] = frozenset(
 )
 
 _MODE_ALIASES = {"FLY_BY_WIRE_A": PlaneMode.FBWA, "FLY_BY_WIRE_B": PlaneMode.FBWB,
-                 "INITIALIZING": PlaneMode.INITIALISING}
+                 "INITIALIZING": PlaneMode.INITIALISING, "LOITER_ALT_QLAND": PlaneMode.LOITERALTQLAND}
 
 
 def mode_name(n: int) -> str:
