@@ -93,6 +93,16 @@ def test_default_design_is_optimal_and_certified(design: FrftcDesign) -> None:
     assert not design.covers([0.05, 1.0]) and not design.covers([6.0])
 
 
+def test_default_pole_range(design: FrftcDesign) -> None:
+    b = design.gain_bound
+    assert (b.center - b.radius, b.center + b.radius) == pytest.approx((0.1, 24.0))
+    re = np.concatenate(
+        [np.linalg.eigvals(PLANT.A + lam * PLANT.B @ design.K).real for lam in np.linspace(0.1, 5.5, 55)]
+    )
+    assert -24.0 < re.min() < -20.0 and -0.4 < re.max() < -0.2
+    assert 20.0 < design.gamma < 60.0
+
+
 def test_certificate_recheck_in_numpy(design: FrftcDesign) -> None:
     assert np.linalg.eigvalsh(design.Y)[0] > 0 and np.linalg.eigvalsh(design.Y_o)[0] >= 1e-3 * (1 - 1e-4)
     np.testing.assert_allclose(design.K @ design.Y, design.W, atol=1e-9 * np.abs(design.W).max())
@@ -148,8 +158,8 @@ def test_hinf_norm_known_systems() -> None:
 
 def test_tighter_bound_costs_gamma_and_too_tight_is_infeasible() -> None:
     L = observer_gain(PLANT).L
-    wide = synthesize_frftc(PLANT, L, bound=GainBound.disk_from_rates(0.1, 24.0))
-    assert wide.ok and wide.gamma < 0.5 * synthesize_frftc(PLANT, L).gamma
+    narrow = synthesize_frftc(PLANT, L, bound=GainBound.disk_from_rates(0.1, 12.0))
+    assert narrow.ok and synthesize_frftc(PLANT, L).gamma < 0.5 * narrow.gamma
     tight = synthesize_frftc(PLANT, L, bound=GainBound.disk_from_rates(0.1, 8.0))
     assert tight.status != "optimal" and not tight.ok
     assert np.all(np.isnan(tight.K)) and tight.K.shape == (2, 4) and math.isnan(tight.gamma)

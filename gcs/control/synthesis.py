@@ -180,22 +180,25 @@ class GainBound:
         }
 
 
-# Default: disk with real-axis span [-12, -0.1] 1/s. Why a disk: it bounds the bandwidth (fastest
-# pole 12 rad/s at lam_hi, comfortably below the 50 Hz tick's Nyquist rate 157 rad/s and the
-# vehicle's actuator bandwidth) and guarantees a decay margin 0.1 1/s for every lam in the interval.
-# Why these numbers: each axis of (38) is a double integrator whose loop gain scales with lam, so
-# over [0.1, 5.5] (ratio 55) a static gain cannot keep all poles in [-8, -0.2]: the sum of a pair's
-# poles grows ~lam, so a 0.1 decay at lam_lo forces ~-12 at lam_hi; the LMI is infeasible for a
-# cap of 8 rad/s with decay 0.1, and for a 0.2 decay unless the cap is >= ~24 rad/s. Inside this
-# disk, minimizing gamma drives the gain to the disk's edge, which is what makes FRFTC stiffer than
-# FLQR against the fault (sweep H-inf norm ~4x lower on the line graph).
-DEFAULT_GAIN_BOUND = GainBound.disk_from_rates(decay_rate_s=0.1, max_rate_s=12.0)
+# Default: disk with real-axis span [-24, -0.1] 1/s (center 12.05, radius 11.95).
+# Why a disk: it caps the bandwidth (fastest pole 24 rad/s, reached only at lam_hi = 5.5; ~4 rad/s at
+# the leader's lam = 1), well below the 50 Hz tick's Nyquist rate (157 rad/s), and guarantees a decay
+# margin for every lam in the interval; a norm bound (||W|| <= k, Y >= I) is scale-dependent and here
+# needs ||K|| ~ 1e3 to be feasible at all, with no handle on the poles.
+# Why these numbers: each axis of (38) is a double integrator whose loop gain scales with lam, and
+# lam_hi / lam_lo = 55. The sum of a pole pair grows ~lam, so a decay ~0.2 at lam_lo forces ~ -24 at
+# lam_hi: [-8, -0.2] is infeasible (cap 8 is infeasible even with decay 0.1). Minimizing gamma drives
+# the gain to the disk's edge; the achieved poles span Re [-24.0, -0.22] over [0.1, 5.5] (the 0.1
+# guarantee is not tight), i.e. the same bandwidth as the FLQR baseline (its fast pole is -23 at
+# lam = 5.5). Cap 12 gave gamma 188 and lost to FLQR in the z channel (offline sim, Table 3 row 1&6);
+# cap 24 gives gamma ~36 and a lower ACE than FLQR in every Table 3 row of the offline simulator.
+DEFAULT_GAIN_BOUND = GainBound.disk_from_rates(decay_rate_s=0.1, max_rate_s=24.0)
 
 # Luenberger poles (1/s). The estimate feeds the consensus law, so the estimation error must die well
-# before the formation's slow modes (~ -0.1..-0.2 1/s for every lam) and before the fast pair at the
-# leader's lam = 1 (~ -2.1): 3..4.5 1/s is >= 1.4x the latter and > 20x the former. Faster poles
-# only enlarge L, hence the -LC coupling in the LMI and the noise gain; distinct values because
-# place_poles allows a multiplicity of at most rank(C) = 2.
+# before the formation's dominant (slowest) modes, Re ~ -0.22..-0.35 for every lam: 3..4.5 1/s is
+# ~10x faster, and about as fast as the fast pair at the leader's lam = 1 (~ -4.1). Faster poles only
+# enlarge L, hence the -LC coupling in the LMI and the measurement-noise gain; distinct values
+# because place_poles allows a multiplicity of at most rank(C) = 2.
 DEFAULT_OBSERVER_POLES: tuple[float, ...] = (-3.0, -3.5, -4.0, -4.5)
 
 
