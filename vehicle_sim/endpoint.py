@@ -1,0 +1,1382 @@
+"""MAVLink 2 UDP endpoints of the simulated fleet, and the fleet runner (one asyncio process).
+
+Layers (after Skybrush's ``ext/mavlink``: a protocol module beside a thin network module):
+
+* :class:`VehicleLink` -- one vehicle's MAVLink endpoint *without sockets*: datagrams in
+  (:meth:`VehicleLink.handle_datagram`), frames out through an injected ``send(data, addr)``; the
+  physics step and the telemetry schedule run in :meth:`VehicleLink.tick`. Inbound messages go
+  through a dispatch table; a handler's exception is logged and survived; an unhandled message
+  type is logged once. Physics, autopilot and faults live in :class:`vehicle_sim.vehicle.SimVehicle`;
+  this module only maps messages and schedules I/O.
+* :class:`DeadlineScheduler` -- the fixed-rate clock (``next_deadline += dt``; late steps counted,
+  never ``sleep(dt)`` drift), with an injectable clock.
+* :class:`Fleet` -- binds one UDP socket per vehicle (``base_port + i - 1`` on 127.0.0.1; port 0 =
+  ephemeral, the chosen ports in :attr:`Fleet.ports`), runs the physics loop and one receive task
+  per vehicle in an :class:`asyncio.TaskGroup` with bounded queues, and closes every socket in
+  ``finally``.
+
+Peers and streams. A vehicle answers whoever sends to it (replies go to the sender's address) and
+streams to every configured ``out`` plus every peer heard within ``peer_timeout_s``. Stream rates
+are kept per peer ("channel"), as ArduPilot keeps them per serial channel: a MAVProxy asking for
+4 Hz with REQUEST_DATA_STREAM does not slow the 50 Hz position stream another GCS relies on.
+
+Link cut (``SIM_LINK_CUT = 1``): every datagram in and every frame out is dropped (and counted),
+including the PARAM_SET that would restore it -- a real cut link cannot be un-cut over itself.
+Restoration is out of band: a ``[[faults]]`` entry with ``restore_at_s`` in the fleet file, the
+loopback text control port (``restore 2`` / ``set 2 SIM_LINK_CUT 0``, see :class:`ControlProtocol`)
+or SIGUSR1 to the process (restores every vehicle), see :meth:`Fleet.restore_links`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Awaitable, Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from protocol import mavlink as pm
+from protocol.mavlink import mavlink2 as ml
+from vehicle_sim.params import ParamError, ParamStore
+from vehicle_sim.signing import SigningPolicy, Verdict, refresh_outgoing_timestamp
+
+__all__ = [
+    "DATA_STREAM_GROUPS",
+    "STREAM_IDS",
+    "Channel",
+    "DeadlineScheduler",
+    "EndpointStats",
+    "FaultSchedule",
+    "Fleet",
+    "FleetError",
+    "FleetStats",
+    "VehicleLink",
+    "vehicle_uid",
+]
+
+log = logging.getLogger("vehicle_sim.endpoint")
+
+Addr = tuple[str, int]
+SendFn = Callable[[bytes, Addr], None]
+
+# ----------------------------------------------------------------------------------- streams
+
+MSG_HEARTBEAT = ml.MAVLINK_MSG_ID_HEARTBEAT
+MSG_LOCAL_POSITION_NED = ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_GLOBAL_POSITION_INT = ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MSG_ATTITUDE = ml.MAVLINK_MSG_ID_ATTITUDE
+MSG_VFR_HUD = ml.MAVLINK_MSG_ID_VFR_HUD
+MSG_SYS_STATUS = ml.MAVLINK_MSG_ID_SYS_STATUS
+MSG_SYSTEM_TIME = ml.MAVLINK_MSG_ID_SYSTEM_TIME
+MSG_POSITION_TARGET_LOCAL_NED = ml.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+MSG_NAMED_VALUE_FLOAT = ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
+MSG_AUTOPILOT_VERSION = ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+MSG_HOME_POSITION = ml.MAVLINK_MSG_ID_HOME_POSITION
+MSG_EXTENDED_SYS_STATE = ml.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+
+#: Messages streamed on a schedule (SET_MESSAGE_INTERVAL applies to these).
+STREAM_IDS: tuple[int, ...] = (
+    MSG_HEARTBEAT,
+    MSG_LOCAL_POSITION_NED,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_ATTITUDE,
+    MSG_VFR_HUD,
+    MSG_SYS_STATUS,
+    MSG_SYSTEM_TIME,
+    MSG_POSITION_TARGET_LOCAL_NED,
+    MSG_NAMED_VALUE_FLOAT,
+)
+
+#: REQUEST_DATA_STREAM groups as ArduPlane maps them (restricted to the messages we produce).
+DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    ml.MAV_DATA_STREAM_RAW_SENSORS: (),
+    ml.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_SYS_STATUS, MSG_POSITION_TARGET_LOCAL_NED),
+    ml.MAV_DATA_STREAM_RC_CHANNELS: (),
+    ml.MAV_DATA_STREAM_RAW_CONTROLLER: (),
+    ml.MAV_DATA_STREAM_POSITION: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
+    ml.MAV_DATA_STREAM_EXTRA1: (MSG_ATTITUDE,),
+    ml.MAV_DATA_STREAM_EXTRA2: (MSG_VFR_HUD,),
+    ml.MAV_DATA_STREAM_EXTRA3: (MSG_SYSTEM_TIME,),
+}
+DATA_STREAM_GROUPS[ml.MAV_DATA_STREAM_ALL] = tuple(
+    sorted({m for g in DATA_STREAM_GROUPS.values() for m in g})
+)
+
+#: Messages MAV_CMD_REQUEST_MESSAGE can ask for (besides the streams).
+REQUESTABLE_IDS: frozenset[int] = frozenset(
+    {*STREAM_IDS, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE}
+)
+
+CAPABILITIES = (
+    ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | ml.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | ml.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | ml.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | ml.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+)
+#: Reported as ArduPlane 4.5.0 (official) so tools use ArduPlane 4.5 parameter names.
+FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | ml.FIRMWARE_VERSION_TYPE_OFFICIAL
+
+_SENSORS = (
+    ml.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | ml.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | ml.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | ml.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | ml.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
+    | ml.MAV_SYS_STATUS_SENSOR_GPS
+    | ml.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | ml.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | ml.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | ml.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | ml.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | ml.MAV_SYS_STATUS_AHRS
+)
+
+_GUIDED_LIKE = {pm.PlaneMode.AUTO, pm.PlaneMode.RTL, pm.PlaneMode.LOITER, pm.PlaneMode.GUIDED,
+                pm.PlaneMode.CIRCLE, pm.PlaneMode.TAKEOFF, pm.PlaneMode.AVOID_ADSB}
+_MANUAL_LIKE = {pm.PlaneMode.MANUAL, pm.PlaneMode.TRAINING, pm.PlaneMode.ACRO}
+
+_INT32_MAX = 2**31 - 1
+_HEADER_LEN_V1 = ml.HEADER_LEN_V1
+
+#: Messages we receive and deliberately do nothing with (no "unhandled" log for them).
+_IGNORED_TYPES = frozenset(
+    {"SYSTEM_TIME", "RADIO_STATUS", "COMMAND_ACK", "PARAM_VALUE", "STATUSTEXT", "MISSION_ACK",
+     "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "SYS_STATUS",
+     "POSITION_TARGET_LOCAL_NED", "MESSAGE_INTERVAL", "AUTOPILOT_VERSION", "PING", "RC_CHANNELS"}
+)
+
+
+def vehicle_uid(fleet_id: str, sysid: int) -> tuple[int, list[int]]:
+    """AUTOPILOT_VERSION (uid, uid2): SHA-256 of ``fleet_id:sysid``, distinct for every vehicle."""
+    d = hashlib.sha256(f"{fleet_id}:{sysid}".encode()).digest()
+    uid = int.from_bytes(d[:8], "little") or 1
+    return uid, list(d[8:26])
+
+
+def base_mode_for(mode: int, armed: bool) -> int:
+    """HEARTBEAT.base_mode the way ArduPlane computes it."""
+    bm = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    try:
+        m = pm.PlaneMode(int(mode))
+    except ValueError:
+        m = None
+    if m in _MANUAL_LIKE:
+        bm |= ml.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    else:
+        bm |= ml.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if m in _GUIDED_LIKE:
+        bm |= ml.MAV_MODE_FLAG_GUIDED_ENABLED
+    if armed:
+        bm |= ml.MAV_MODE_FLAG_SAFETY_ARMED
+    return bm
+
+
+def _clamp_int(v: float, lo: int, hi: int) -> int:
+    if not math.isfinite(v):
+        return 0
+    return max(lo, min(hi, round(v)))
+
+
+def _name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0].strip()
+
+
+# ------------------------------------------------------------------------------------ stats
+
+
+@dataclass
+class EndpointStats:
+    """Per-vehicle counters (all monotonic)."""
+
+    rx_datagrams: int = 0
+    rx_bytes: int = 0
+    rx_messages: int = 0
+    rx_invalid_datagrams: int = 0  # datagrams that carried no valid MAVLink 2 message
+    rx_bad_data: int = 0  # garbage runs, bad lengths, undecodable frames
+    rx_bad_crc: int = 0
+    rx_truncated: int = 0  # a frame cut short by the end of the datagram
+    rx_mavlink1: int = 0
+    rx_unknown_msgid: int = 0
+    rx_wrong_target: int = 0
+    rx_unsigned_rejected: int = 0
+    rx_bad_signature: int = 0
+    rx_replay: int = 0
+    rx_dropped_overflow: int = 0  # receive queue full
+    rx_dropped_link_cut: int = 0
+    rx_unhandled: int = 0
+    handler_errors: int = 0
+    setpoints_accepted: int = 0
+    setpoints_rejected: int = 0
+    commands: int = 0
+    tx_messages: int = 0
+    tx_bytes: int = 0
+    tx_dropped_link_cut: int = 0
+    tx_dropped_backpressure: int = 0
+    tx_errors: int = 0
+    step_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+    @property
+    def rx_rejected(self) -> int:
+        return (self.rx_bad_data + self.rx_bad_crc + self.rx_truncated + self.rx_mavlink1
+                + self.rx_unknown_msgid + self.rx_unsigned_rejected + self.rx_bad_signature + self.rx_replay)
+
+    def summary(self) -> str:
+        return (f"rx={self.rx_messages}/{self.rx_datagrams}dg bad={self.rx_invalid_datagrams}dg"
+                f" crc={self.rx_bad_crc} v1={self.rx_mavlink1} junk={self.rx_bad_data}"
+                f" target={self.rx_wrong_target} unsigned={self.rx_unsigned_rejected}"
+                f" badsig={self.rx_bad_signature} overflow={self.rx_dropped_overflow}"
+                f" cut_in={self.rx_dropped_link_cut} tx={self.tx_messages} cut_out={self.tx_dropped_link_cut}"
+                f" errors={self.handler_errors + self.step_errors}")
+
+
+@dataclass
+class FleetStats:
+    steps: int = 0
+    late_steps: int = 0
+    skipped_steps: int = 0
+    max_lag_s: float = 0.0
+    vehicles: dict[int, EndpointStats] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "steps": self.steps,
+            "late_steps": self.late_steps,
+            "skipped_steps": self.skipped_steps,
+            "max_lag_s": round(self.max_lag_s, 6),
+            "vehicles": {str(k): v.as_dict() for k, v in self.vehicles.items()},
+        }
+
+    def summary(self) -> str:
+        parts = [f"steps={self.steps} late={self.late_steps} skipped={self.skipped_steps}"
+                 f" max_lag={self.max_lag_s * 1e3:.1f}ms"]
+        parts += [f"v{k}: {v.summary()}" for k, v in sorted(self.vehicles.items())]
+        return " | ".join(parts)
+
+
+# -------------------------------------------------------------------------------- scheduling
+
+
+class DeadlineScheduler:
+    """Fixed-rate step clock: step k (k = 1, 2, ...) is due at ``t0 + k * period`` and advances the
+    simulation to ``k * period``.
+
+    After each step :meth:`step_done` counts the step late when the next deadline has already
+    passed; if the loop falls more than ``max_lag_s`` behind it skips ahead (counted) instead of
+    bursting. ``clock`` is injected (monotonic seconds).
+    """
+
+    def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic,
+                 max_lag_s: float = 0.25) -> None:
+        if not (period_s > 0 and math.isfinite(period_s)):
+            raise ValueError(f"period_s must be > 0, got {period_s}")
+        self.period_s = period_s
+        self.clock = clock
+        self.max_lag_s = max_lag_s
+        self.t0 = clock()
+        self.k = 1
+        self.steps = 0
+        self.late = 0
+        self.skipped = 0
+        self.max_lag = 0.0
+
+    @property
+    def sim_time_s(self) -> float:
+        """Time of the step that is due next, relative to the start."""
+        return self.k * self.period_s
+
+    @property
+    def next_deadline(self) -> float:
+        return self.t0 + self.k * self.period_s
+
+    def delay(self) -> float:
+        return self.next_deadline - self.clock()
+
+    def step_done(self) -> None:
+        self.steps += 1
+        self.k += 1
+        lag = self.clock() - self.next_deadline
+        if lag > 0.0:
+            self.late += 1
+            self.max_lag = max(self.max_lag, lag)
+            if lag > self.max_lag_s:
+                skip = int(lag // self.period_s)
+                self.k += skip
+                self.skipped += skip
+
+
+@dataclass
+class _FaultEvent:
+    t_s: float
+    sysid: int
+    param: str
+    value: float | None  # None: restore the value saved by the paired injection
+    pair: int
+
+
+class FaultSchedule:
+    """Scheduled parameter sets from the fleet file (``[[faults]]``), with optional restore."""
+
+    def __init__(self, faults: Iterable[Any], sysids: Iterable[int]) -> None:
+        self._sysids = list(sysids)
+        events: list[_FaultEvent] = []
+        for i, f in enumerate(faults):
+            name = ParamStore().spec(f.param).name
+            events.append(_FaultEvent(float(f.at_s), int(f.sysid), name, float(f.value), i))
+            if f.restore_at_s is not None:
+                events.append(_FaultEvent(float(f.restore_at_s), int(f.sysid), name, None, i))
+        events.sort(key=lambda e: (e.t_s, e.value is not None))
+        self._events = deque(events)
+        self._saved: dict[tuple[int, int], float] = {}
+
+    def __len__(self) -> int:
+        return len(self._events)
+
+    def due(self, t_s: float) -> list[tuple[int, str, float, str]]:
+        """Pop the events due at ``t_s``: (sysid, param, value or restore marker...)."""
+        out: list[tuple[int, str, float, str]] = []
+        while self._events and self._events[0].t_s <= t_s + 1e-9:
+            ev = self._events.popleft()
+            targets = self._sysids if ev.sysid == 0 else [ev.sysid]
+            for sid in targets:
+                if ev.value is None:
+                    if (ev.pair, sid) in self._saved:
+                        out.append((sid, ev.param, self._saved.pop((ev.pair, sid)), "restore"))
+                else:
+                    out.append((sid, ev.param, ev.value, f"inject#{ev.pair}"))
+        return out
+
+    def remember(self, pair_label: str, sysid: int, previous: float) -> None:
+        if pair_label.startswith("inject#"):
+            self._saved[(int(pair_label[7:]), sysid)] = previous
+
+
+# ----------------------------------------------------------------------------------- channels
+
+
+@dataclass
+class Channel:
+    """A destination: a configured ``out`` or a peer that sent to us; stream rates kept per channel."""
+
+    addr: Addr
+    is_out: bool
+    last_seen_s: float
+    overrides: dict[int, float] = field(default_factory=dict)  # msgid -> interval s (inf = off)
+    due: dict[int, float] = field(default_factory=dict)
+    src_sysid: int = 0
+    src_compid: int = 0
+
+
+# --------------------------------------------------------------------------------- the link
+
+
+class VehicleLink:
+    """One vehicle's MAVLink endpoint logic (no sockets): see the module docstring."""
+
+    def __init__(
+        self,
+        vehicle: Any,
+        *,
+        home: pm.Home,
+        stream_rates_hz: dict[int, float],
+        send: SendFn,
+        outs: Iterable[Addr] = (),
+        fleet_id: str = "frftc",
+        physics_dt_s: float = 0.01,
+        signing_key: bytes | None = None,
+        signing_strict: bool = False,
+        param_burst: int = 5,
+        peer_timeout_s: float = 30.0,
+        max_peers: int = 8,
+        wall_clock: Callable[[], float] = time.time,
+        link_id: int = 0,
+        can_send: Callable[[], bool] | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.sysid: int = int(vehicle.sysid)
+        self.home = home
+        self.dt = physics_dt_s
+        self.stats = EndpointStats()
+        self._send_raw = send
+        self._can_send = can_send
+        self.wall_clock = wall_clock
+        self.fleet_id = fleet_id
+        self.uid, self.uid2 = vehicle_uid(fleet_id, self.sysid)
+        self.param_burst = param_burst
+        self.peer_timeout_s = peer_timeout_s
+        self.max_peers = max_peers
+        self.default_interval: dict[int, float] = {
+            mid: (1.0 / hz if hz > 0 else math.inf) for mid, hz in stream_rates_hz.items()
+        }
+        for mid in STREAM_IDS:
+            self.default_interval.setdefault(mid, math.inf)
+        # Output codec (signs when a key is given); the input parser holds no key: signatures are
+        # verified by SigningPolicy so a forged frame cannot disturb the replay state.
+        self.tx = pm.make_codec(self.sysid, pm.VEHICLE_COMPID, signing_key=signing_key, link_id=link_id)
+        self.rx = pm.make_codec(self.sysid, pm.VEHICLE_COMPID)
+        self.signing = (SigningPolicy(signing_key, strict=signing_strict, wall_clock=wall_clock)
+                        if signing_key is not None else None)
+        self.channels: dict[Addr, Channel] = {}
+        for addr in outs:
+            self.channels[addr] = Channel(addr, True, 0.0)
+        self._param_queue: deque[tuple[Addr, int]] = deque()
+        self._logged_types: set[str] = set()
+        self._error_logs = 0
+        self._last_expiry_s = 0.0
+        self._t = 0.0
+        self.load = 0.0  # fraction of a physics period spent on this vehicle (SYS_STATUS.load)
+        self._handlers: dict[str, Callable[[Any, Channel, float], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global_int,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "TIMESYNC": self._on_timesync,
+            "AUTOPILOT_VERSION_REQUEST": self._on_autopilot_version_request,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "SETUP_SIGNING": self._on_setup_signing,
+        }
+
+    # ------------------------------------------------------------------------------ output
+
+    @property
+    def link_cut(self) -> bool:
+        return bool(self.vehicle.link_cut)
+
+    def _encode(self, msg: Any) -> bytes:
+        buf: bytes = msg.pack(self.tx)
+        self.tx.seq = (self.tx.seq + 1) % 256
+        return buf
+
+    def _deliver(self, buf: bytes, addrs: Iterable[Addr]) -> None:
+        for addr in addrs:
+            if self._can_send is not None and not self._can_send():
+                self.stats.tx_dropped_backpressure += 1
+                continue
+            try:
+                self._send_raw(buf, addr)
+            except OSError:
+                self.stats.tx_errors += 1
+                continue
+            self.stats.tx_messages += 1
+            self.stats.tx_bytes += len(buf)
+
+    def send_to(self, msg: Any, addrs: Iterable[Addr]) -> None:
+        addrs = list(addrs)
+        if not addrs:
+            return
+        if self.link_cut:
+            self.stats.tx_dropped_link_cut += len(addrs)
+            return
+        self._deliver(self._encode(msg), addrs)
+
+    def reply(self, msg: Any, ch: Channel) -> None:
+        self.send_to(msg, (ch.addr,))
+
+    def broadcast(self, msg: Any) -> None:
+        self.send_to(msg, list(self.channels))
+
+    # ------------------------------------------------------------------------------- input
+
+    def _channel_for(self, addr: Addr, t: float) -> Channel:
+        ch = self.channels.get(addr)
+        if ch is None:
+            peers = [c for c in self.channels.values() if not c.is_out]
+            if len(peers) >= self.max_peers:
+                oldest = min(peers, key=lambda c: c.last_seen_s)
+                del self.channels[oldest.addr]
+                log.info("vehicle %d: forgetting peer %s:%d (peer table full)", self.sysid, *oldest.addr)
+            ch = Channel(addr, False, t)
+            self.channels[addr] = ch
+            log.info("vehicle %d: new peer %s:%d", self.sysid, *addr)
+        ch.last_seen_s = t
+        return ch
+
+    def _reset_parser(self) -> None:
+        rx = self.rx
+        if rx.buf_len() > 0:
+            self.stats.rx_truncated += 1
+        rx.buf = bytearray()
+        rx.buf_index = 0
+        rx.expected_length = _HEADER_LEN_V1 + 2
+        rx.have_prefix_error = False
+
+    def handle_datagram(self, data: bytes, addr: Addr, t: float) -> None:
+        """Parse one UDP datagram (frames never span datagrams) and dispatch its messages."""
+        st = self.stats
+        st.rx_datagrams += 1
+        st.rx_bytes += len(data)
+        if self.link_cut:
+            st.rx_dropped_link_cut += 1
+            return
+        try:
+            msgs = self.rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises more than MAVError on hostile input
+            msgs = []
+            st.rx_bad_data += 1
+        self._reset_parser()
+        valid = 0
+        ch: Channel | None = None
+        for msg in msgs:
+            if not self._accept(msg):
+                continue
+            valid += 1
+            if ch is None:
+                ch = self._channel_for(addr, t)
+            ch.src_sysid, ch.src_compid = msg.get_srcSystem(), msg.get_srcComponent()
+            self._dispatch(msg, ch, t)
+        if valid == 0:
+            st.rx_invalid_datagrams += 1
+
+    def _accept(self, msg: Any) -> bool:
+        st = self.stats
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "CRC" in reason:
+                st.rx_bad_crc += 1
+            else:
+                st.rx_bad_data += 1
+            return False
+        if mtype == "UNKNOWN" or isinstance(msg, ml.MAVLink_unknown):
+            st.rx_unknown_msgid += 1
+            return False
+        buf = msg.get_msgbuf()
+        if not buf or buf[0] != pm.MAVLINK2_STX:
+            st.rx_mavlink1 += 1
+            return False
+        if self.signing is not None:
+            verdict = self.signing.check(msg, require=self._signing_required())
+            if not verdict.accepted:
+                if verdict is Verdict.UNSIGNED_REJECTED:
+                    st.rx_unsigned_rejected += 1
+                elif verdict is Verdict.BAD_SIGNATURE:
+                    st.rx_bad_signature += 1
+                else:
+                    st.rx_replay += 1
+                return False
+        st.rx_messages += 1
+        return True
+
+    def _signing_required(self) -> bool:
+        try:
+            return bool(self.vehicle.params.get(pm.SIGNING_REQUIRE))
+        except (ParamError, KeyError):
+            return True
+
+    def _dispatch(self, msg: Any, ch: Channel, t: float) -> None:
+        ts = getattr(msg, "target_system", None)
+        if ts is not None and ts not in (0, self.sysid):
+            self.stats.rx_wrong_target += 1
+            return
+        tc = getattr(msg, "target_component", None)
+        if tc is not None and tc not in (0, pm.VEHICLE_COMPID) and ts == self.sysid:
+            self.stats.rx_wrong_target += 1
+            return
+        mtype = msg.get_type()
+        handler = self._handlers.get(mtype)
+        if handler is None:
+            if mtype not in _IGNORED_TYPES:
+                self.stats.rx_unhandled += 1
+                if mtype not in self._logged_types:
+                    self._logged_types.add(mtype)
+                    log.info("vehicle %d: ignoring unhandled message type %s (logged once)",
+                             self.sysid, mtype)
+            return
+        try:
+            handler(msg, ch, t)
+        except Exception:
+            self.stats.handler_errors += 1
+            self._log_error(f"handler for {mtype} failed")
+
+    def _log_error(self, what: str) -> None:
+        self._error_logs += 1
+        if self._error_logs <= 10 or self._error_logs % 1000 == 0:
+            log.exception("vehicle %d: %s (error #%d, survived)", self.sysid, what, self._error_logs)
+
+    # ----------------------------------------------------------------------------- handlers
+
+    def _on_heartbeat(self, msg: Any, ch: Channel, t: float) -> None:
+        src = msg.get_srcSystem()
+        if src != self.sysid:
+            self.vehicle.on_gcs_heartbeat(src, t)
+
+    def _on_timesync(self, msg: Any, ch: Channel, t: float) -> None:
+        if msg.tc1 == 0:
+            self.reply(ml.MAVLink_timesync_message(int(t * 1e9), msg.ts1), ch)
+
+    def _on_setup_signing(self, msg: Any, ch: Channel, t: float) -> None:
+        if "SETUP_SIGNING" not in self._logged_types:
+            self._logged_types.add("SETUP_SIGNING")
+            log.warning("vehicle %d: SETUP_SIGNING over the air ignored: the key comes from the key file",
+                        self.sysid)
+
+    def _on_mission_request_list(self, msg: Any, ch: Channel, t: float) -> None:
+        # No mission storage: an empty mission (and fence/rally) so a GCS's download completes.
+        self.reply(ml.MAVLink_mission_count_message(ch.src_sysid, ch.src_compid, 0,
+                                                    getattr(msg, "mission_type", 0)), ch)
+
+    def _on_autopilot_version_request(self, msg: Any, ch: Channel, t: float) -> None:
+        self.reply(self._autopilot_version(), ch)
+
+    # parameters ------------------------------------------------------------------------
+
+    def _param_value(self, name: str) -> Any:
+        params = self.vehicle.params
+        spec = params.spec(name)
+        ptype = ml.MAV_PARAM_TYPE_INT32 if spec.is_int else ml.MAV_PARAM_TYPE_REAL32
+        return ml.MAVLink_param_value_message(
+            spec.name.encode("ascii"), float(params.get(spec.name)), ptype, params.count,
+            params.index(spec.name),
+        )
+
+    def _on_param_request_list(self, msg: Any, ch: Channel, t: float) -> None:
+        self._param_queue = deque(e for e in self._param_queue if e[0] != ch.addr)
+        self._param_queue.extend((ch.addr, i) for i in range(self.vehicle.params.count))
+
+    def _on_param_request_read(self, msg: Any, ch: Channel, t: float) -> None:
+        params = self.vehicle.params
+        try:
+            name = params.name_at(msg.param_index) if msg.param_index >= 0 else _name(msg.param_id)
+            self.reply(self._param_value(name), ch)
+        except ParamError:
+            log.debug("vehicle %d: PARAM_REQUEST_READ for unknown %r/%d", self.sysid,
+                      _name(msg.param_id), msg.param_index)
+
+    def _on_param_set(self, msg: Any, ch: Channel, t: float) -> None:
+        name = _name(msg.param_id)
+        params = self.vehicle.params
+        if name not in params:
+            log.info("vehicle %d: PARAM_SET of unknown parameter %r ignored", self.sysid, name)
+            return
+        try:
+            self.vehicle.set_param(name, float(msg.param_value), t)
+        except ParamError as exc:
+            log.info("vehicle %d: PARAM_SET rejected: %s", self.sysid, exc)
+        # The stored value, changed or not, goes to every GCS (ArduPilot echoes the current value).
+        self.broadcast(self._param_value(name))
+
+    def _pump_params(self) -> None:
+        for _ in range(min(self.param_burst, len(self._param_queue))):
+            addr, i = self._param_queue.popleft()
+            if addr in self.channels:
+                self.send_to(self._param_value(self.vehicle.params.name_at(i)), (addr,))
+
+    # modes and commands -----------------------------------------------------------------
+
+    def _ack(self, ch: Channel, command: int, result: int) -> None:
+        self.reply(ml.MAVLink_command_ack_message(command, result, 0, 0, ch.src_sysid, ch.src_compid), ch)
+
+    def _set_mode(self, mode: int, t: float) -> int:
+        try:
+            m = pm.PlaneMode(int(mode))
+        except ValueError:
+            return ml.MAV_RESULT_DENIED
+        if m not in pm.SUPPORTED_MODES:
+            return ml.MAV_RESULT_DENIED
+        return ml.MAV_RESULT_ACCEPTED if self.vehicle.set_mode(m, t) else ml.MAV_RESULT_FAILED
+
+    def _on_set_mode(self, msg: Any, ch: Channel, t: float) -> None:
+        if msg.base_mode & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            result = self._set_mode(msg.custom_mode, t)
+        else:
+            result = ml.MAV_RESULT_DENIED
+        # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id.
+        self._ack(ch, ml.MAVLINK_MSG_ID_SET_MODE, result)
+
+    def _on_command_long(self, msg: Any, ch: Channel, t: float) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(ch, t, msg.command, p, frame=None)
+
+    def _on_command_int(self, msg: Any, ch: Channel, t: float) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
+        self._command(ch, t, msg.command, p, frame=msg.frame)
+
+    def _command(self, ch: Channel, t: float, command: int, p: tuple[float, ...], frame: int | None) -> None:
+        self.stats.commands += 1
+        follow_up: Any = None
+        if command == ml.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] not in (0.0, 1.0):
+                result = ml.MAV_RESULT_DENIED
+            else:
+                result = ml.MAV_RESULT_ACCEPTED if self.vehicle.arm(p[0] == 1.0, t) else ml.MAV_RESULT_FAILED
+        elif command == ml.MAV_CMD_DO_SET_MODE:
+            if int(p[0]) & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and math.isfinite(p[1]):
+                result = self._set_mode(int(p[1]), t)
+            else:
+                result = ml.MAV_RESULT_DENIED
+        elif command == ml.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = self._set_mode(pm.PlaneMode.RTL, t)
+        elif command == ml.MAV_CMD_NAV_LOITER_UNLIM:
+            result = self._set_mode(pm.PlaneMode.LOITER, t)
+        elif command == ml.MAV_CMD_DO_REPOSITION:
+            result = self._reposition(p, frame, t)
+        elif command == ml.MAV_CMD_DO_CHANGE_SPEED:
+            speed = p[1]
+            if not math.isfinite(speed):
+                result = ml.MAV_RESULT_DENIED
+            elif speed < 0:  # -1 / -2: no change
+                result = ml.MAV_RESULT_ACCEPTED
+            elif speed == 0:
+                result = ml.MAV_RESULT_DENIED
+            else:
+                result = ml.MAV_RESULT_ACCEPTED if self.vehicle.change_speed(speed) else ml.MAV_RESULT_DENIED
+        elif command == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_message_interval(ch, p[0], p[1], t)
+        elif command == ml.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid in STREAM_IDS:
+                iv = self._interval(ch, mid)
+                us = -1 if math.isinf(iv) else round(iv * 1e6)
+            else:
+                us = 0
+            follow_up = ml.MAVLink_message_interval_message(mid & 0xFFFF, us)
+            result = ml.MAV_RESULT_ACCEPTED
+        elif command == ml.MAV_CMD_REQUEST_MESSAGE:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid in REQUESTABLE_IDS:
+                follow_up = self._build(mid, self.vehicle.telemetry(), t) or None
+                result = ml.MAV_RESULT_ACCEPTED if follow_up is not None else ml.MAV_RESULT_FAILED
+            else:
+                result = ml.MAV_RESULT_UNSUPPORTED
+        elif command == ml.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            follow_up = self._autopilot_version()
+            result = ml.MAV_RESULT_ACCEPTED
+        else:
+            result = ml.MAV_RESULT_UNSUPPORTED
+        self._ack(ch, command, result)
+        if follow_up is not None:
+            for m in follow_up if isinstance(follow_up, list) else [follow_up]:
+                self.reply(m, ch)
+
+    def _reposition(self, p: tuple[float, ...], frame: int | None, t: float) -> int:
+        speed, flags = p[0], p[1]
+        tel = self.vehicle.telemetry()
+        cur_n, cur_e = float(tel.pos_ned_m[0]), float(tel.pos_ned_m[1])
+        x, y, z = p[4], p[5], p[6]
+        if frame is None:
+            # COMMAND_LONG: param5/6 latitude/longitude in degrees (degE7 tolerated), param7 altitude
+            # relative to home.
+            if not (math.isfinite(x) and math.isfinite(y)):
+                lat = lon = None
+            else:
+                lat = x * 1e-7 if abs(x) > 90.0 else x
+                lon = y * 1e-7 if abs(y) > 180.0 else y
+            relative = True
+        else:
+            if frame in (ml.MAV_FRAME_GLOBAL, ml.MAV_FRAME_GLOBAL_INT):
+                relative = False
+            elif frame in (ml.MAV_FRAME_GLOBAL_RELATIVE_ALT, ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                relative = True
+            else:
+                return ml.MAV_RESULT_DENIED
+            if int(x) == _INT32_MAX or int(y) == _INT32_MAX or (x == 0 and y == 0):
+                lat = lon = None
+            else:
+                lat, lon = pm.e7_to_deg(int(x)), pm.e7_to_deg(int(y))
+        if lat is not None and lon is not None:
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                return ml.MAV_RESULT_DENIED
+            n, e, _ = pm.global_to_ned(self.home, lat, lon, None)
+        else:
+            n, e = cur_n, cur_e
+        alt: float | None = None
+        if math.isfinite(z):
+            alt = float(z) if relative else float(z) - self.home.alt_m
+        if math.isfinite(speed) and speed > 0 and not self.vehicle.change_speed(speed):
+            return ml.MAV_RESULT_DENIED
+        if (int(flags) if math.isfinite(flags) else 0) & ml.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE \
+                and int(self.vehicle.mode) != pm.PlaneMode.GUIDED \
+                and not self.vehicle.set_mode(pm.PlaneMode.GUIDED, t):
+            return ml.MAV_RESULT_FAILED
+        ok = self.vehicle.reposition(n, e, alt, t)
+        return ml.MAV_RESULT_ACCEPTED if ok else ml.MAV_RESULT_FAILED
+
+    # streams ---------------------------------------------------------------------------
+
+    def _interval(self, ch: Channel, mid: int) -> float:
+        iv = ch.overrides.get(mid)
+        return self.default_interval.get(mid, math.inf) if iv is None else iv
+
+    def _set_message_interval(self, ch: Channel, p_mid: float, p_us: float, t: float) -> int:
+        if not (math.isfinite(p_mid) and math.isfinite(p_us)):
+            return ml.MAV_RESULT_DENIED
+        mid, us = int(p_mid), int(p_us)
+        if mid not in STREAM_IDS:
+            return ml.MAV_RESULT_DENIED
+        if us == 0:
+            ch.overrides.pop(mid, None)
+        elif us < 0:
+            ch.overrides[mid] = math.inf
+        else:
+            ch.overrides[mid] = us * 1e-6
+        ch.due[mid] = t  # (re)start the stream now
+        return ml.MAV_RESULT_ACCEPTED
+
+    def _on_request_data_stream(self, msg: Any, ch: Channel, t: float) -> None:
+        group = DATA_STREAM_GROUPS.get(msg.req_stream_id)
+        if group is None:
+            return
+        rate = msg.req_message_rate if msg.start_stop else 0
+        for mid in group:
+            ch.overrides[mid] = (1.0 / rate) if rate > 0 else math.inf
+            ch.due[mid] = t
+
+    # setpoints -------------------------------------------------------------------------
+
+    def _setpoint(self, sp: Any, t: float) -> None:
+        if self.vehicle.on_setpoint(sp, t):
+            self.stats.setpoints_accepted += 1
+        else:
+            self.stats.setpoints_rejected += 1
+
+    def _make_setpoint(self, mask: int, pos: tuple[float, float, float], vel: tuple[float, float, float],
+                       acc: tuple[float, float, float], yaw: float) -> Any:
+        from vehicle_sim.vehicle import Setpoint
+
+        use_yaw = not (mask & pm.PositionTargetTypemask.YAW_IGNORE) and math.isfinite(yaw)
+        return Setpoint(
+            pos_ned_m=pos if pm.uses_position(mask) else None,
+            vel_ned_mps=vel if pm.uses_velocity(mask) else None,
+            acc_ned_mps2=acc if pm.uses_acceleration(mask) else None,
+            yaw_rad=yaw if use_yaw else None,
+        )
+
+    def _on_set_position_target_local_ned(self, msg: Any, ch: Channel, t: float) -> None:
+        if msg.coordinate_frame != ml.MAV_FRAME_LOCAL_NED:
+            self.stats.setpoints_rejected += 1
+            return
+        mask = int(msg.type_mask)
+        sp = self._make_setpoint(mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+                                 (msg.afx, msg.afy, msg.afz), msg.yaw)
+        self._setpoint(sp, t)
+
+    def _on_set_position_target_global_int(self, msg: Any, ch: Channel, t: float) -> None:
+        if msg.coordinate_frame in (ml.MAV_FRAME_GLOBAL, ml.MAV_FRAME_GLOBAL_INT):
+            down = self.home.alt_m - msg.alt
+        elif msg.coordinate_frame in (ml.MAV_FRAME_GLOBAL_RELATIVE_ALT, ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            down = -msg.alt
+        else:
+            self.stats.setpoints_rejected += 1
+            return
+        n, e, _ = pm.global_to_ned(self.home, pm.e7_to_deg(msg.lat_int), pm.e7_to_deg(msg.lon_int), None)
+        mask = int(msg.type_mask)
+        sp = self._make_setpoint(mask, (n, e, down), (msg.vx, msg.vy, msg.vz),
+                                 (msg.afx, msg.afy, msg.afz), msg.yaw)
+        self._setpoint(sp, t)
+
+    # ----------------------------------------------------------------------- message builders
+
+    def _autopilot_version(self) -> Any:
+        return ml.MAVLink_autopilot_version_message(
+            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, list(b"frftcsim"), [0] * 8, [0] * 8, 0, 0,
+            self.uid, self.uid2,
+        )
+
+    def _heartbeat(self, tel: Any) -> Any:
+        status = ml.MAV_STATE_CRITICAL if getattr(tel, "failsafe", False) else ml.MAV_STATE_ACTIVE
+        return ml.MAVLink_heartbeat_message(
+            ml.MAV_TYPE_FIXED_WING, ml.MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode_for(tel.mode, tel.armed),
+            int(tel.mode), status, 3,
+        )
+
+    def _build(self, mid: int, tel: Any, t: float) -> Any:
+        """The message ``mid`` from a telemetry sample, a list for multi-message streams, or None."""
+        ms = int(tel.t_s * 1000) & 0xFFFFFFFF
+        n, e, d = (float(v) for v in tel.pos_ned_m)
+        vn, ve, vd = (float(v) for v in tel.vel_ned_mps)
+        if mid == MSG_HEARTBEAT:
+            return self._heartbeat(tel)
+        if mid == MSG_LOCAL_POSITION_NED:
+            return ml.MAVLink_local_position_ned_message(ms, n, e, d, vn, ve, vd)
+        if mid == MSG_GLOBAL_POSITION_INT:
+            lat, lon, alt = pm.ned_to_global(self.home, n, e, d)
+            hdg = _clamp_int(float(tel.heading_deg) * 100.0, -(2**31), 2**31) % 36000
+            return ml.MAVLink_global_position_int_message(
+                ms, pm.deg_to_e7(lat), pm.deg_to_e7(lon), _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+                _clamp_int(-d * 1000.0, -(2**31), 2**31 - 1), _clamp_int(vn * 100, -32768, 32767),
+                _clamp_int(ve * 100, -32768, 32767), _clamp_int(vd * 100, -32768, 32767), hdg,
+            )
+        if mid == MSG_ATTITUDE:
+            return ml.MAVLink_attitude_message(ms, float(tel.roll_rad), float(tel.pitch_rad),
+                                               pm.wrap_pi(float(tel.yaw_rad)), 0.0, 0.0,
+                                               float(tel.yawspeed_radps))
+        if mid == MSG_VFR_HUD:
+            return ml.MAVLink_vfr_hud_message(
+                float(tel.airspeed_mps), float(tel.groundspeed_mps),
+                _clamp_int(float(tel.heading_deg), -(2**15), 2**15) % 360,
+                _clamp_int(float(tel.throttle_pct), 0, 100), self.home.alt_m - d, -vd,
+            )
+        if mid == MSG_SYS_STATUS:
+            st = self.stats
+            total = max(1, st.rx_datagrams)
+            drop = _clamp_int(10000.0 * st.rx_invalid_datagrams / total, 0, 10000)
+            return ml.MAVLink_sys_status_message(
+                _SENSORS, _SENSORS, _SENSORS, _clamp_int(self.load * 1000.0, 0, 1000), 12600, -1, -1,
+                drop, min(st.rx_rejected, 65535), 0, 0, 0, 0,
+            )
+        if mid == MSG_SYSTEM_TIME:
+            return ml.MAVLink_system_time_message(int(self.wall_clock() * 1e6), ms)
+        if mid == MSG_POSITION_TARGET_LOCAL_NED:
+            return self._position_target(tel, ms)
+        if mid == MSG_NAMED_VALUE_FLOAT:
+            return [ml.MAVLink_named_value_float_message(ms, name, float(v)) for name, v in (
+                (b"THRUST", tel.thrust_n), (b"THR_CMD", tel.thrust_cmd_n),
+                (b"BETA", tel.beta_rad), (b"BETA_CMD", tel.beta_cmd_rad),
+            )]
+        if mid == MSG_AUTOPILOT_VERSION:
+            return self._autopilot_version()
+        if mid == MSG_HOME_POSITION:
+            h = self.home
+            return ml.MAVLink_home_position_message(
+                pm.deg_to_e7(h.lat_deg), pm.deg_to_e7(h.lon_deg), round(h.alt_m * 1000),
+                0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.wall_clock() * 1e6),
+            )
+        if mid == MSG_EXTENDED_SYS_STATE:
+            return ml.MAVLink_extended_sys_state_message(ml.MAV_VTOL_STATE_FW, ml.MAV_LANDED_STATE_IN_AIR)
+        return None
+
+    def _position_target(self, tel: Any, ms: int) -> Any:
+        sp = tel.setpoint
+        if sp is None:
+            return None
+        T = pm.PositionTargetTypemask
+        mask = int(T.YAW_RATE_IGNORE)
+        pos = vel = acc = (0.0, 0.0, 0.0)
+        if sp.pos_ned_m is None:
+            mask |= T.X_IGNORE | T.Y_IGNORE | T.Z_IGNORE
+        else:
+            pos = tuple(float(v) for v in sp.pos_ned_m)  # type: ignore[assignment]
+        if sp.vel_ned_mps is None:
+            mask |= T.VX_IGNORE | T.VY_IGNORE | T.VZ_IGNORE
+        else:
+            vel = tuple(float(v) for v in sp.vel_ned_mps)  # type: ignore[assignment]
+        if sp.acc_ned_mps2 is None:
+            mask |= T.AX_IGNORE | T.AY_IGNORE | T.AZ_IGNORE
+        else:
+            acc = tuple(float(v) for v in sp.acc_ned_mps2)  # type: ignore[assignment]
+        yaw = 0.0
+        if sp.yaw_rad is None:
+            mask |= T.YAW_IGNORE
+        else:
+            yaw = float(sp.yaw_rad)
+        return ml.MAVLink_position_target_local_ned_message(
+            ms, ml.MAV_FRAME_LOCAL_NED, mask, *pos, *vel, *acc, yaw, 0.0
+        )
+
+    # --------------------------------------------------------------------------------- tick
+
+    def step(self, t: float) -> None:
+        """Physics step at fleet time ``t`` (events become STATUSTEXT)."""
+        self._t = t
+        try:
+            events = self.vehicle.step(t, self.dt)
+        except Exception:
+            self.stats.step_errors += 1
+            self._log_error("physics step failed")
+            return
+        for ev in events or ():
+            text = str(ev.text).encode("utf-8", errors="replace")[:50]
+            log.info("vehicle %d: t=%.2f %s: %s", self.sysid, ev.t_s, ev.kind, ev.text)
+            self.broadcast(ml.MAVLink_statustext_message(int(ev.severity), text))
+
+    def send_telemetry(self, t: float) -> None:
+        """Send every stream that is due on some channel at ``t`` (encoded once per message)."""
+        refresh_outgoing_timestamp(self.tx, self.wall_clock())
+        if t - self._last_expiry_s >= 1.0:
+            self._last_expiry_s = t
+            self._expire_peers(t)
+        tel = None
+        eps = 1e-6
+        for mid in STREAM_IDS:
+            due_addrs: list[Addr] = []
+            for ch in self.channels.values():
+                iv = self._interval(ch, mid)
+                if math.isinf(iv):
+                    continue
+                nd = ch.due.get(mid)
+                if nd is None:
+                    nd = ch.due[mid] = t
+                if t + eps >= nd:
+                    due_addrs.append(ch.addr)
+                    nd += iv
+                    ch.due[mid] = nd if nd > t + eps else t + iv
+            if not due_addrs:
+                continue
+            if self.link_cut:
+                self.stats.tx_dropped_link_cut += len(due_addrs)
+                continue
+            if tel is None:
+                tel = self.vehicle.telemetry()
+            built = self._build(mid, tel, t)
+            if built is None:
+                continue
+            for m in built if isinstance(built, list) else [built]:
+                self._deliver(self._encode(m), due_addrs)
+        if self._param_queue:
+            self._pump_params()
+
+    def tick(self, t: float) -> None:
+        self.step(t)
+        self.send_telemetry(t)
+
+    def _expire_peers(self, t: float) -> None:
+        for addr, ch in list(self.channels.items()):
+            if not ch.is_out and t - ch.last_seen_s > self.peer_timeout_s:
+                del self.channels[addr]
+                log.info("vehicle %d: peer %s:%d silent for %.0f s, forgotten", self.sysid, *addr,
+                         self.peer_timeout_s)
+
+    # ------------------------------------------------------------------------------- control
+
+    def set_param_local(self, name: str, value: float, t: float) -> float:
+        """Out-of-band parameter set (fault schedule, control port, SIGUSR1): never touches the link."""
+        return float(self.vehicle.set_param(name, value, t))
+
+
+# -------------------------------------------------------------------------------- asyncio glue
+
+
+class FleetError(RuntimeError):
+    """The fleet could not start (e.g. a port already in use)."""
+
+
+class _VehicleProtocol(asyncio.DatagramProtocol):
+    def __init__(self, queue: asyncio.Queue[tuple[bytes, Addr]], stats: EndpointStats) -> None:
+        self.queue = queue
+        self.stats = stats
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        try:
+            self.queue.put_nowait((data, (addr[0], addr[1])))
+        except asyncio.QueueFull:
+            self.stats.rx_datagrams += 1
+            self.stats.rx_dropped_overflow += 1
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable from an ``out`` nobody listens on: counted, not fatal.
+        self.stats.tx_errors += 1
+
+
+def _protocol_factory(queue: asyncio.Queue[tuple[bytes, Addr]],
+                      stats: EndpointStats) -> Callable[[], _VehicleProtocol]:
+    return lambda: _VehicleProtocol(queue, stats)
+
+
+class ControlProtocol(asyncio.DatagramProtocol):
+    """Loopback-only plain-text control port (not MAVLink), one command per datagram:
+
+    ``ping`` -> ``pong``; ``set SYSID|* NAME VALUE`` -> ``ok SYSID NAME STORED``;
+    ``get SYSID NAME`` -> ``ok SYSID NAME VALUE``; ``restore [SYSID]`` -> SIM_LINK_CUT = 0;
+    ``cut SYSID`` -> SIM_LINK_CUT = 1; ``stats`` -> JSON of :class:`FleetStats`; ``ports`` -> JSON.
+    Errors answer ``error <reason>``. Datagrams from non-loopback senders are ignored.
+    """
+
+    def __init__(self, fleet: Fleet) -> None:
+        self.fleet = fleet
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        from vehicle_sim.config import is_loopback_host
+
+        if self.transport is None or not is_loopback_host(addr[0]):
+            return
+        try:
+            reply = self.fleet.control_command(data.decode("utf-8", errors="replace").strip())
+        except Exception as exc:  # a bad command never stops the fleet
+            reply = f"error {exc}"
+        self.transport.sendto(reply.encode("utf-8")[:65000], addr)
+
+
+class _Shutdown(Exception):
+    pass
+
+
+class Fleet:
+    """The whole fleet in one asyncio process: see the module docstring."""
+
+    RX_QUEUE = 4096
+    TX_BUFFER_LIMIT = 1 << 20
+
+    def __init__(
+        self,
+        config: Any,
+        *,
+        signing_key: bytes | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        sleep: Callable[[float], Awaitable[Any]] = asyncio.sleep,
+        vehicles: list[Any] | None = None,
+    ) -> None:
+        self.config = config
+        self.signing_key = signing_key
+        self.clock = clock
+        self.wall_clock = wall_clock
+        self._sleep = sleep
+        self.dt = 1.0 / float(config.physics_hz)
+        self.home: pm.Home = config.home.to_home()
+        self.vehicles = vehicles if vehicles is not None else self._make_vehicles()
+        self.sysids = [int(v.sysid) for v in self.vehicles]
+        self.faults = FaultSchedule(config.faults, self.sysids)
+        self.links: list[VehicleLink] = []
+        self.ports: list[int] = []
+        self.control_port: int | None = None
+        self.sched: DeadlineScheduler | None = None
+        self.stats = FleetStats()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._transports: dict[int, asyncio.DatagramTransport] = {}
+        self._t0 = 0.0
+
+    # -------------------------------------------------------------------------- set-up
+
+    def _make_vehicles(self) -> list[Any]:
+        from vehicle_sim.vehicle import SimVehicle, line_formation
+
+        cfg = self.config
+        states = line_formation(cfg.count, spacing_m=cfg.formation.spacing_m)
+        vehicles = []
+        mode = pm.mode_from_name(cfg.formation.mode)
+        for i, state in enumerate(states, start=1):
+            overrides = {pm.SYSID_THISMAV: float(i)}
+            if self.signing_key is not None:
+                overrides[pm.SIGNING_REQUIRE] = 1.0
+            overrides.update(cfg.params_for(i))
+            v = SimVehicle(i, params=ParamStore(overrides), initial=state, t0_s=0.0)
+            v.set_mode(mode, 0.0)
+            if cfg.formation.armed:
+                v.arm(True, 0.0)
+            vehicles.append(v)
+        return vehicles
+
+    def stream_rates(self) -> dict[int, float]:
+        r = self.config.telemetry
+        return {
+            MSG_HEARTBEAT: r.heartbeat_hz,
+            MSG_LOCAL_POSITION_NED: r.local_position_hz,
+            MSG_GLOBAL_POSITION_INT: r.global_position_hz,
+            MSG_ATTITUDE: r.attitude_hz,
+            MSG_VFR_HUD: r.vfr_hud_hz,
+            MSG_SYS_STATUS: r.sys_status_hz,
+            MSG_SYSTEM_TIME: r.system_time_hz,
+            MSG_POSITION_TARGET_LOCAL_NED: r.position_target_hz,
+            MSG_NAMED_VALUE_FLOAT: r.named_value_hz,
+        }
+
+    def now(self) -> float:
+        """Fleet time (s since start) for inbound messages."""
+        return self.clock() - self._t0
+
+    # ------------------------------------------------------------------------- control
+
+    def request_stop(self) -> None:
+        """Thread-safe stop request."""
+        loop, stop = self._loop, self._stop
+        if loop is not None and stop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(stop.set)
+
+    def link(self, sysid: int) -> VehicleLink:
+        for lk in self.links:
+            if lk.sysid == sysid:
+                return lk
+        raise KeyError(f"no vehicle with sysid {sysid}")
+
+    def restore_links(self, sysid: int | None = None) -> list[int]:
+        """Out-of-band restoration of cut links (SIGUSR1, control port): SIM_LINK_CUT = 0."""
+        restored = []
+        for lk in self.links:
+            if (sysid is None or lk.sysid == sysid) and lk.link_cut:
+                lk.set_param_local(pm.SIM_LINK_CUT, 0.0, self.now())
+                restored.append(lk.sysid)
+        if restored:
+            log.warning("link restored out of band for vehicle(s) %s", restored)
+        return restored
+
+    def control_command(self, line: str) -> str:
+        words = line.split()
+        if not words:
+            return "error empty command"
+        cmd = words[0].lower()
+        if cmd == "ping":
+            return "pong"
+        if cmd == "stats":
+            return json.dumps(self.collect_stats().as_dict())
+        if cmd == "ports":
+            return json.dumps({"vehicles": dict(zip(self.sysids, self.ports, strict=False)),
+                               "control": self.control_port})
+        if cmd == "restore":
+            sid = int(words[1]) if len(words) > 1 else None
+            return "ok " + " ".join(str(s) for s in self.restore_links(sid))
+        if cmd == "cut" and len(words) == 2:
+            lk = self.link(int(words[1]))
+            lk.set_param_local(pm.SIM_LINK_CUT, 1.0, self.now())
+            return f"ok {lk.sysid} {pm.SIM_LINK_CUT} 1"
+        if cmd == "set" and len(words) == 4:
+            targets = self.links if words[1] == "*" else [self.link(int(words[1]))]
+            out = []
+            for lk in targets:
+                try:
+                    v = lk.set_param_local(words[2], float(words[3]), self.now())
+                except ParamError as exc:
+                    return f"error {exc}"
+                out.append(f"{lk.sysid} {lk.vehicle.params.spec(words[2]).name} {v:g}")
+            return "ok " + "; ".join(out)
+        if cmd == "get" and len(words) == 3:
+            lk = self.link(int(words[1]))
+            try:
+                spec = lk.vehicle.params.spec(words[2])
+            except ParamError as exc:
+                return f"error {exc}"
+            return f"ok {lk.sysid} {spec.name} {lk.vehicle.params.get(spec.name):g}"
+        return f"error unknown command {line!r}"
+
+    def collect_stats(self) -> FleetStats:
+        s = self.stats
+        if self.sched is not None:
+            s.steps, s.late_steps = self.sched.steps, self.sched.late
+            s.skipped_steps, s.max_lag_s = self.sched.skipped, self.sched.max_lag
+        s.vehicles = {lk.sysid: lk.stats for lk in self.links}
+        return s
+
+    # ----------------------------------------------------------------------------- run
+
+    async def run(self, stop: asyncio.Event | None = None,
+                  on_ready: Callable[[Fleet], None] | None = None) -> FleetStats:
+        """Bind, run until ``stop`` is set (or ``duration_s`` passes), close everything; stats."""
+        cfg = self.config
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        self._stop = stop if stop is not None else asyncio.Event()
+        outs = cfg.out_addresses()
+        queues: list[asyncio.Queue[tuple[bytes, Addr]]] = []
+        transports: list[asyncio.BaseTransport] = []
+        try:
+            for i, vehicle in enumerate(self.vehicles, start=1):
+                port = cfg.base_port + i - 1 if cfg.base_port else 0
+                q: asyncio.Queue[tuple[bytes, Addr]] = asyncio.Queue(self.RX_QUEUE)
+                holder: dict[str, asyncio.DatagramTransport] = {}
+
+                def _send(data: bytes, addr: Addr, _h: dict[str, asyncio.DatagramTransport] = holder) -> None:
+                    _h["t"].sendto(data, addr)
+
+                def _can_send(_h: dict[str, asyncio.DatagramTransport] = holder) -> bool:
+                    size: int = getattr(_h["t"], "get_write_buffer_size", lambda: 0)()
+                    return size < self.TX_BUFFER_LIMIT
+
+                link = VehicleLink(
+                    vehicle, home=self.home, stream_rates_hz=self.stream_rates(), send=_send, outs=outs,
+                    fleet_id=cfg.fleet_id, physics_dt_s=self.dt, signing_key=self.signing_key,
+                    signing_strict=cfg.signing_strict, param_burst=cfg.telemetry.param_burst,
+                    peer_timeout_s=cfg.peer_timeout_s, max_peers=cfg.max_peers, wall_clock=self.wall_clock,
+                    link_id=i & 0xFF, can_send=_can_send,
+                )
+                try:
+                    transport, _ = await loop.create_datagram_endpoint(
+                        _protocol_factory(q, link.stats), local_addr=(cfg.bind, port))
+                except OSError as exc:
+                    raise FleetError(f"vehicle {i}: cannot bind udp {cfg.bind}:{port}: "
+                                     f"{exc.strerror}") from exc
+                transports.append(transport)
+                holder["t"] = transport
+                self.links.append(link)
+                queues.append(q)
+                self.ports.append(transport.get_extra_info("sockname")[1])
+            if cfg.control_port is not None:
+                try:
+                    ctl, _ = await loop.create_datagram_endpoint(
+                        lambda: ControlProtocol(self), local_addr=("127.0.0.1", cfg.control_port))
+                except OSError as exc:
+                    raise FleetError(f"control port 127.0.0.1:{cfg.control_port}: {exc.strerror}") from exc
+                transports.append(ctl)
+                self.control_port = ctl.get_extra_info("sockname")[1]
+            self.sched = DeadlineScheduler(self.dt, self.clock)
+            self._t0 = self.sched.t0
+            if on_ready is not None:
+                on_ready(self)
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(self._physics_loop(self.sched), name="physics")
+                    for link, q in zip(self.links, queues, strict=True):
+                        tg.create_task(self._rx_loop(link, q), name=f"rx-{link.sysid}")
+                    tg.create_task(self._stop_waiter(), name="stop")
+            except* _Shutdown:
+                pass
+        finally:
+            for tr in transports:
+                tr.close()
+            stats = self.collect_stats()
+            log.info("fleet stopped: %s", stats.summary())
+        return stats
+
+    async def _stop_waiter(self) -> None:
+        assert self._stop is not None
+        duration = self.config.duration_s
+        try:
+            async with asyncio.timeout(duration):
+                await self._stop.wait()
+        except TimeoutError:
+            pass
+        raise _Shutdown
+
+    async def _rx_loop(self, link: VehicleLink, q: asyncio.Queue[tuple[bytes, Addr]]) -> None:
+        while True:
+            data, addr = await q.get()
+            link.handle_datagram(data, addr, self.now())
+            for _ in range(256):  # drain without yielding per datagram, bounded
+                try:
+                    data, addr = q.get_nowait()
+                except asyncio.QueueEmpty:
+                    break
+                link.handle_datagram(data, addr, self.now())
+
+    async def _physics_loop(self, sched: DeadlineScheduler) -> None:
+        while True:
+            delay = sched.delay()
+            if delay > 0:
+                await self._sleep(delay)
+            else:
+                await asyncio.sleep(0)  # let receive tasks run even when behind
+            t = sched.sim_time_s
+            self._apply_faults(t)
+            for link in self.links:
+                t_v = self.clock()
+                link.tick(t)
+                link.load = (self.clock() - t_v) / self.dt
+            self.stats.steps += 1
+            sched.step_done()
+
+    def _apply_faults(self, t: float) -> None:
+        if not len(self.faults):
+            return
+        for sysid, name, value, label in self.faults.due(t):
+            try:
+                lk = self.link(sysid)
+                previous = lk.vehicle.params.get(name)
+                stored = lk.set_param_local(name, value, t)
+                self.faults.remember(label, sysid, previous)
+                log.warning("t=%.2f vehicle %d: scheduled %s: %s = %g", t, sysid, label, name, stored)
+            except (KeyError, ParamError) as exc:
+                log.error("t=%.2f vehicle %d: scheduled %s of %s failed: %s", t, sysid, label, name, exc)

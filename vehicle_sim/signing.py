@@ -1,0 +1,224 @@
+"""MAVLink 2 signing for the simulated vehicles: key files, outgoing signing, inbound policy.
+
+Key file formats accepted by :func:`load_key_file` (checked in this order):
+
+1. exactly 32 bytes: the raw secret key (binary);
+2. 64 hexadecimal characters (surrounding whitespace ignored): the key in hex;
+3. anything else: a passphrase (UTF-8, surrounding whitespace and the trailing newline stripped),
+   hashed with SHA-256 -- the same derivation as MAVProxy's ``signing setup PASSPHRASE``, so a
+   fleet started with ``--signing-key pass.txt`` talks to a MAVProxy that ran
+   ``signing setup <the same passphrase>``. A passphrase of exactly 32 characters without a
+   newline would be read as a raw key: end the file with a newline to make it a passphrase.
+
+An all-zero key is refused (MAVLink uses it to mean "signing off").
+
+Inbound policy (:class:`SigningPolicy`): with a key configured, the vehicle signs every frame it
+sends and verifies every signed frame it receives *itself* (the pymavlink parser used for input
+holds no key). A frame with a wrong signature or a replayed timestamp is dropped whatever its
+type. Unsigned frames are dropped if they could change the vehicle's state --
+COMMAND_LONG, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GLOBAL_INT,
+SET_MODE, PARAM_SET, SETUP_SIGNING, MISSION_* writes -- and accepted otherwise (HEARTBEAT,
+PARAM_REQUEST_*, REQUEST_DATA_STREAM, TIMESYNC), so an unsigned observer can still watch and
+read parameters but cannot fly or reconfigure the aircraft. With ``strict=True`` every unsigned
+frame is dropped, as ArduPilot does once signing is on.
+
+Replay protection follows the MAVLink signing spec: the 48-bit timestamp (10 us units since
+2015-01-01 00:00:00 UTC) must grow per (link id, sysid, compid) stream; a new stream is accepted
+if it is no more than one minute behind our own clock. Unlike pymavlink's built-in check, the
+stream's timestamp is only advanced after the signature verified, so a forged frame cannot
+block a genuine stream.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import hmac
+import os
+import stat
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from protocol.mavlink import mavlink2, signing_timestamp
+
+KEY_LEN = 32
+SIGNATURE_BLOCK_LEN = 13  # link_id (1) + timestamp (6) + signature (6)
+#: Signing timestamps count 10 microsecond ticks (since 2015-01-01T00:00:00Z).
+TICKS_PER_S = 100_000
+#: How far a new stream's timestamp may lag behind our clock (MAVLink spec: one minute).
+NEW_STREAM_MAX_LAG_TICKS = 60 * TICKS_PER_S
+
+#: Message ids an unsigned frame may not carry when signing is on.
+PROTECTED_MSG_IDS: frozenset[int] = frozenset(
+    {
+        mavlink2.MAVLINK_MSG_ID_COMMAND_LONG,
+        mavlink2.MAVLINK_MSG_ID_COMMAND_INT,
+        mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+        mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+        mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+        mavlink2.MAVLINK_MSG_ID_SET_MODE,
+        mavlink2.MAVLINK_MSG_ID_PARAM_SET,
+        mavlink2.MAVLINK_MSG_ID_SETUP_SIGNING,
+        mavlink2.MAVLINK_MSG_ID_MISSION_COUNT,
+        mavlink2.MAVLINK_MSG_ID_MISSION_ITEM,
+        mavlink2.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+        mavlink2.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
+        mavlink2.MAVLINK_MSG_ID_MISSION_SET_CURRENT,
+    }
+)
+
+
+class SigningKeyError(ValueError):
+    """A signing key file that cannot be used (missing, empty, all-zero)."""
+
+
+def key_from_passphrase(passphrase: str) -> bytes:
+    """MAVProxy's derivation (``signing setup PASSPHRASE``): SHA-256 of the UTF-8 passphrase."""
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def parse_key(data: bytes) -> bytes:
+    """Turn a key file's content into the 32-byte secret key (formats in the module docstring)."""
+    if len(data) == KEY_LEN:
+        key = bytes(data)
+    else:
+        try:
+            text = data.decode("utf-8").strip()
+        except UnicodeDecodeError as exc:
+            raise SigningKeyError(
+                f"key file is neither 32 raw bytes ({len(data)} bytes given) nor UTF-8 text"
+            ) from exc
+        if not text:
+            raise SigningKeyError("key file is empty")
+        if len(text) == 2 * KEY_LEN and all(c in "0123456789abcdefABCDEF" for c in text):
+            key = bytes.fromhex(text)
+        else:
+            key = key_from_passphrase(text)
+    if key == bytes(KEY_LEN):
+        raise SigningKeyError("an all-zero key means 'signing off' in MAVLink; refusing it")
+    return key
+
+
+def load_key_file(path: str | os.PathLike[str]) -> bytes:
+    """Read and parse a key file; :class:`SigningKeyError` names the path on failure."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise SigningKeyError(f"cannot read signing key file {str(p)!r}: {exc.strerror}") from exc
+    try:
+        return parse_key(data)
+    except SigningKeyError as exc:
+        raise SigningKeyError(f"signing key file {str(p)!r}: {exc}") from exc
+
+
+def key_file_is_private(path: str | os.PathLike[str]) -> bool:
+    """True when group and others cannot read the key file (a warning-worthy check, not a rule)."""
+    try:
+        mode = Path(path).stat().st_mode
+    except OSError:
+        return False
+    return not (mode & (stat.S_IRGRP | stat.S_IROTH))
+
+
+def enable_outgoing_signing(mav: Any, key: bytes, link_id: int, unix_time_s: float) -> None:
+    """Make a pymavlink codec sign every frame it packs, starting at the current time."""
+    mav.signing.secret_key = key
+    mav.signing.link_id = link_id & 0xFF
+    mav.signing.sign_outgoing = True
+    mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp(unix_time_s))
+
+
+def refresh_outgoing_timestamp(mav: Any, unix_time_s: float) -> None:
+    """Keep the signing timestamp at least at the wall clock.
+
+    pymavlink only increments it by one tick per frame, which falls behind real time; a
+    receiver that starts later would then reject our stream as more than a minute old.
+    """
+    if mav.signing.sign_outgoing:
+        mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp(unix_time_s))
+
+
+class Verdict(enum.Enum):
+    UNSIGNED_ACCEPTED = "unsigned_accepted"
+    UNSIGNED_REJECTED = "unsigned_rejected"
+    SIGNED_OK = "signed_ok"
+    BAD_SIGNATURE = "bad_signature"
+    REPLAY = "replay"
+
+    @property
+    def accepted(self) -> bool:
+        return self in (Verdict.UNSIGNED_ACCEPTED, Verdict.SIGNED_OK)
+
+
+@dataclass
+class SigningStats:
+    signed_ok: int = 0
+    unsigned_accepted: int = 0
+    unsigned_rejected: int = 0
+    bad_signature: int = 0
+    replay: int = 0
+
+    def count(self, verdict: Verdict) -> None:
+        name = verdict.value
+        setattr(self, name, getattr(self, name) + 1)
+
+
+@dataclass
+class SigningPolicy:
+    """Verifies inbound frames against one key; see the module docstring for the rules.
+
+    ``wall_clock`` returns Unix time in seconds (injected for tests).
+    """
+
+    key: bytes
+    strict: bool = False
+    protected: frozenset[int] = PROTECTED_MSG_IDS
+    wall_clock: Callable[[], float] = time.time
+    stats: SigningStats = field(default_factory=SigningStats)
+    _streams: dict[tuple[int, int, int], int] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        if len(self.key) != KEY_LEN:
+            raise SigningKeyError(f"signing key must be {KEY_LEN} bytes, got {len(self.key)}")
+
+    def check(self, msg: Any, require: bool = True) -> Verdict:
+        """Verdict for one decoded pymavlink message (uses its raw frame ``get_msgbuf()``).
+
+        ``require=False`` (the vehicle's ``SIGNING_REQUIRE=0``) accepts unsigned frames of every
+        type; a wrong signature or a replay is rejected whatever ``require`` says.
+        """
+        verdict = self._verdict(msg, require)
+        self.stats.count(verdict)
+        return verdict
+
+    def _verdict(self, msg: Any, require: bool) -> Verdict:
+        buf = bytes(msg.get_msgbuf())
+        signed = (
+            len(buf) > SIGNATURE_BLOCK_LEN + 12
+            and buf[0] == mavlink2.PROTOCOL_MARKER_V2
+            and bool(buf[2] & mavlink2.MAVLINK_IFLAG_SIGNED)
+        )
+        if not signed:
+            if require and (self.strict or msg.get_msgId() in self.protected):
+                return Verdict.UNSIGNED_REJECTED
+            return Verdict.UNSIGNED_ACCEPTED
+        link_id = buf[-13]
+        tlow, thigh = struct.unpack("<IH", buf[-12:-6])
+        ts = tlow | (thigh << 32)
+        expected = hashlib.sha256(self.key + buf[:-6]).digest()[:6]
+        if not hmac.compare_digest(expected, buf[-6:]):
+            return Verdict.BAD_SIGNATURE
+        stream = (link_id, msg.get_srcSystem(), msg.get_srcComponent())
+        last = self._streams.get(stream)
+        if last is None:
+            if ts + NEW_STREAM_MAX_LAG_TICKS < signing_timestamp(self.wall_clock()):
+                return Verdict.REPLAY
+        elif ts <= last:
+            return Verdict.REPLAY
+        self._streams[stream] = ts
+        return Verdict.SIGNED_OK
