@@ -15,7 +15,15 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from protocol import mavlink as pm
 from vehicle_sim.params import ParamError, ParamStore
@@ -175,10 +183,10 @@ class FleetConfig(BaseModel):
     model_config = _Strict
     count: int = Field(1, ge=1, le=254, description="vehicles, sysid 1..count")
     base_port: int = Field(14561, ge=0, le=65535, description="port of sysid 1; 0 = ephemeral ports")
+    allow_remote: bool = Field(False, description="allow non-loopback bind/outs (network rule)")
     bind: str = Field("127.0.0.1", description="address the vehicle ports bind")
     outs: list[str] = Field(default_factory=lambda: ["127.0.0.1:14550"], max_length=16,
                             description="HOST:PORT every vehicle streams to")
-    allow_remote: bool = Field(False, description="allow non-loopback bind/outs (network rule)")
     physics_hz: float = Field(100.0, ge=1.0, le=1000.0)
     duration_s: float | None = Field(None, gt=0.0, description="stop after this long (None: until a signal)")
     fleet_id: str = Field("frftc", min_length=1, max_length=64, description="seeds AUTOPILOT_VERSION uids")
@@ -196,24 +204,31 @@ class FleetConfig(BaseModel):
 
     @field_validator("outs")
     @classmethod
-    def _outs_parse(cls, v: list[str]) -> list[str]:
+    def _outs_parse(cls, v: list[str], info: ValidationInfo) -> list[str]:
+        remote_ok = bool(info.data.get("allow_remote", False))
         for i, text in enumerate(v):
             try:
-                parse_host_port(text)
+                host, _ = parse_host_port(text)
             except ValueError as exc:
-                raise ValueError(f"outs[{i}]: {exc}") from exc
+                raise ValueError(f"[{i}] {exc}") from exc
+            if not remote_ok and not is_loopback_host(host):
+                raise ValueError(f"[{i}] {text!r} is not loopback; pass --allow-remote "
+                                 "(allow_remote = true) to stream to other hosts")
         return v
 
     @field_validator("bind")
     @classmethod
-    def _bind_ip(cls, v: str) -> str:
+    def _bind_ip(cls, v: str, info: ValidationInfo) -> str:
         host = "127.0.0.1" if v == "localhost" else v
         try:
             addr = ipaddress.ip_address(host)
         except ValueError as exc:
-            raise ValueError(f"bind {v!r} must be an IPv4 address or 'localhost'") from exc
+            raise ValueError(f"{v!r} must be an IPv4 address or 'localhost'") from exc
         if addr.version != 4:
-            raise ValueError(f"bind {v!r}: only IPv4 is supported")
+            raise ValueError(f"{v!r}: only IPv4 is supported")
+        if not info.data.get("allow_remote", False) and not addr.is_loopback:
+            raise ValueError(f"{v!r} is not loopback; pass --allow-remote (allow_remote = true) "
+                             "to serve other hosts")
         return host
 
     @field_validator("params")
@@ -223,15 +238,6 @@ class FleetConfig(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> FleetConfig:
-        if not self.allow_remote:
-            if not is_loopback_host(self.bind):
-                raise ValueError(f"bind {self.bind!r} is not loopback; set allow_remote (--allow-remote) "
-                                 "to serve other hosts")
-            for text in self.outs:
-                host, _ = parse_host_port(text)
-                if not is_loopback_host(host):
-                    raise ValueError(f"out {text!r} is not loopback; set allow_remote (--allow-remote) "
-                                     "to stream to other hosts")
         if self.base_port and self.base_port + self.count - 1 > 65535:
             raise ValueError(f"base_port {self.base_port} + count {self.count} exceeds port 65535")
         seen: set[int] = set()
@@ -275,7 +281,7 @@ def _loc(loc: tuple[int | str, ...]) -> str:
             out += f"[{part}]"
         else:
             out += ("." if out else "") + str(part)
-    return out or "(fleet)"
+    return out
 
 
 def format_validation_error(exc: ValidationError, source: str = "") -> str:
@@ -285,7 +291,8 @@ def format_validation_error(exc: ValidationError, source: str = "") -> str:
         msg = err.get("msg", "invalid")
         msg = msg.removeprefix("Value error, ")
         where = _loc(tuple(err.get("loc", ())))
-        lines.append(f"{source + ': ' if source else ''}{where}: {msg}")
+        prefix = "".join(f"{p}: " for p in (source, where) if p)
+        lines.append(f"{prefix}{msg}")
     return "\n".join(lines)
 
 
