@@ -15,6 +15,7 @@ from gcs.control.law import (
     check_formation,
     consensus_term,
     formation_residual,
+    graph_operator,
     input_split,
     leader_input,
 )
@@ -140,6 +141,19 @@ def test_formation_compensation_cancels_drift() -> None:
     check_formation(PLANT, h, hdot)
     q = law.feedforward(h, np.zeros((1, 2)), hdot)
     assert np.allclose(np.asarray(PLANT.B) @ q[0] + np.asarray(PLANT.A) @ h[0] - hdot[0], 0.0)
+
+
+def test_graph_operator_picks_sparse_for_large_sparse_graphs() -> None:
+    assert isinstance(graph_operator(topology.line(4).H()), np.ndarray)
+    big = graph_operator(topology.line(400).H())
+    assert scipy.sparse.issparse(big)
+    law = ConsensusLaw.build(PLANT, K, U)
+    rng = np.random.default_rng(7)
+    xhat, vh = rng.normal(size=(400, 4)), rng.normal(size=(400, 2))
+    h = np.zeros((400, 4))
+    assert np.allclose(
+        law(big, xhat, np.zeros(4), h, vh), law(topology.line(400).H(), xhat, np.zeros(4), h, vh)
+    )
 
 
 def test_leader_input_and_shapes() -> None:

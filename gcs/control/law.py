@@ -105,6 +105,19 @@ def consensus_term(h_graph: Any, k: ArrayLike, phi: ArrayLike) -> F64:
     return np.asarray(np.asarray(h_graph) @ pk)
 
 
+def graph_operator(h_graph: ArrayLike, dense_max: int = 256, density_max: float = 0.1) -> Any:
+    """H in the faster form for :func:`consensus_term`: CSR when large and sparse, else dense.
+
+    Measured (tests/bench_control.py, line graph): dense H costs ~0.45 ms per tick at N = 1000
+    (it reads N^2 entries) against ~30 us for CSR; below a few hundred followers dense is as fast.
+    """
+    h_ = np.asarray(h_graph, dtype=float)
+    n = h_.shape[-1]
+    if h_.ndim == 2 and n > dense_max and np.count_nonzero(h_) <= density_max * n * n:
+        return scipy.sparse.csr_matrix(h_)
+    return h_
+
+
 @dataclass(frozen=True, eq=False)
 class ConsensusLaw:
     """Precomputed law: gain ``K`` (m x n), feedforward ``U`` (m x q), ``A`` and ``Bhat``."""
