@@ -68,7 +68,8 @@ def test_tracks_200m_circle_at_operating_speed(with_acc: bool) -> None:
     settled = max(errs[round(20.0 / DT):])
     assert errs[0] > 30.0
     assert settled < 5.0
-    assert settled < (0.5 if with_acc else 2.0)
+    # measured: 0.015 m with acceleration feedforward, 0.64 m with the estimated feedforward
+    assert settled < (0.1 if with_acc else 1.0)
     tel = v.telemetry()
     # steady turn: the commanded sideslip is the model's circle sideslip (~ -0.49 rad: right turn)
     assert tel.beta_cmd_rad == pytest.approx(-v.airframe.turn_beta_rad(V0, 200.0, tel.thrust_cmd_n), abs=0.05)
@@ -80,7 +81,7 @@ def test_tracks_straight_line_from_an_offset() -> None:
     v = SimVehicle(1, initial=PlaneState(50.0, -40.0, 100.0, 25.0, 0.0))
     errs = fly_stream(v, line_ref(), 40.0, with_acc=False)
     assert errs[0] > 50.0
-    assert max(errs[round(20.0 / DT):]) < 1.0
+    assert max(errs[round(20.0 / DT):]) < 0.2
 
 
 def test_tracks_reference_that_starts_behind() -> None:

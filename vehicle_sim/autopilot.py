@@ -20,8 +20,9 @@ Modes (ArduPlane numbers, :class:`protocol.mavlink.PlaneMode`)
 
 Tracking law (GUIDED stream)
 ----------------------------
-The reference is extrapolated from the last setpoint over its age (``p + v dt + a dt^2/2``, at most
-1 s), so 50 Hz setpoints are flown smoothly at 100 Hz. With ``e_p = p_sp - p``::
+The reference is extrapolated from the last setpoint over its age (``p + v dt + a dt^2/2``, |dt| at
+most 1 s; dt < 0 when a setpoint is stamped after the state it acts on, e.g. received just before
+the step), so 50 Hz setpoints are flown smoothly at 100 Hz. With ``e_p = p_sp - p``::
 
     v_des = v_sp + sat_15mps(k_p e_p)                    k_p = 0.3 1/s
     a_t   = a_ff . t + k_v (|v_des| - V)                 k_v = 0.8 1/s   (along track)
@@ -346,7 +347,8 @@ class Autopilot:
 
     def _track(self, t_s: float, state: PlaneState, s: _Stream) -> tuple[float, float]:
         g = self.gains
-        dt = float(np.clip(t_s - s.t_s, 0.0, g.max_extrapolation_s))
+        # signed: a setpoint stamped after the state time (sent just before the step) is moved back
+        dt = float(np.clip(t_s - s.t_s, -g.max_extrapolation_s, g.max_extrapolation_s))
         acc = np.asarray(s.acc)
         vel_sp = np.asarray(s.vel) + acc * dt
         chi = state.yaw_ned_rad
