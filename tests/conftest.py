@@ -1,0 +1,328 @@
+"""Shared loopback fixtures: a fleet in-process (thread) or as a subprocess, and a MAVLink client.
+
+Everything binds 127.0.0.1 with ephemeral ports (port 0, read back), so tests run in parallel;
+waits are on conditions with timeouts; every thread/process is stopped in teardown.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from protocol.mavlink import make_codec
+from protocol.mavlink import mavlink2 as ml
+
+REPO = Path(__file__).resolve().parent.parent
+LOOPBACK = "127.0.0.1"
+STARTUP_RE = re.compile(r"^vehicle (\d+): sysid (\d+) udp ([\d.]+):(\d+) -> (.*)$")
+CONTROL_RE = re.compile(r"^control: udp ([\d.]+):(\d+)$")
+
+
+class MavClient:
+    """A GCS-side MAVLink 2 client: a plain UDP socket on 127.0.0.1:0 plus a pymavlink codec.
+
+    A background thread receives and records ``(local_monotonic_time, msg)``; tests wait on
+    predicates with timeouts. ``signing_key`` signs what the client sends.
+    """
+
+    def __init__(self, port: int, sysid: int = 255, compid: int = 190,
+                 signing_key: bytes | None = None, maxlen: int = 200_000) -> None:
+        self.target: tuple[str, int] = (LOOPBACK, port)
+        self.sysid = sysid
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((LOOPBACK, 0))
+        self.sock.settimeout(0.1)
+        self.tx = make_codec(sysid, compid, signing_key=signing_key)
+        self.rx = make_codec(sysid, compid)
+        self.log: deque[tuple[float, Any]] = deque(maxlen=maxlen)
+        self.cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._recv_loop, name=f"mavclient-{port}", daemon=True)
+        self._thread.start()
+
+    @property
+    def port(self) -> int:
+        return int(self.sock.getsockname()[1])
+
+    def _recv_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            now = time.monotonic()
+            msgs = self.rx.parse_buffer(data) or []
+            self.rx.buf = bytearray()
+            self.rx.buf_index = 0
+            good = [m for m in msgs if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
+            if good:
+                with self.cond:
+                    for m in good:
+                        self.log.append((now, m))
+                    self.cond.notify_all()
+
+    def send(self, msg: Any, addr: tuple[str, int] | None = None) -> None:
+        buf = msg.pack(self.tx)
+        self.tx.seq = (self.tx.seq + 1) % 256
+        self.sock.sendto(buf, addr or self.target)
+
+    def send_raw(self, data: bytes, addr: tuple[str, int] | None = None) -> None:
+        self.sock.sendto(data, addr or self.target)
+
+    def heartbeat(self) -> None:
+        self.send(ml.MAVLink_heartbeat_message(ml.MAV_TYPE_GCS, ml.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+
+    def command_long(self, target: int, command: int, *params: float) -> None:
+        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
+        self.send(ml.MAVLink_command_long_message(target, 1, command, 0, *p))
+
+    def set_param(self, target: int, name: str, value: float,
+                  ptype: int = ml.MAV_PARAM_TYPE_REAL32) -> None:
+        self.send(ml.MAVLink_param_set_message(target, 1, name.encode(), float(value), ptype))
+
+    def set_interval(self, target: int, msgid: int, hz: float) -> None:
+        self.command_long(target, ml.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / hz if hz > 0 else -1)
+
+    def messages(self, mtype: str | None = None, since: float = 0.0,
+                 src: int | None = None) -> list[tuple[float, Any]]:
+        with self.cond:
+            items = list(self.log)
+        return [(t, m) for t, m in items if t >= since and (mtype is None or m.get_type() == mtype)
+                and (src is None or m.get_srcSystem() == src)]
+
+    def wait_for(self, pred: Callable[[Any], bool] | str, timeout: float = 5.0,
+                 since: float | None = None) -> tuple[float, Any]:
+        """First message received after ``since`` (default: now) matching ``pred``.
+
+        AssertionError on timeout.
+        """
+        if isinstance(pred, str):
+            name = pred
+
+            def pred(m: Any, _n: str = name) -> bool:
+                return bool(m.get_type() == _n)
+
+        start = time.monotonic() if since is None else since
+        deadline = time.monotonic() + timeout
+        seen = 0
+        with self.cond:
+            while True:
+                items = list(self.log)
+                for t, m in items[seen:] if len(items) >= seen else items:
+                    if t >= start and pred(m):
+                        return t, m
+                seen = len(items)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise AssertionError(f"no matching message within {timeout} s")
+                self.cond.wait(min(remaining, 0.2))
+
+    def request(self, msg: Any, pred: Callable[[Any], bool] | str, timeout: float = 3.0,
+                retries: int = 3) -> Any:
+        """Send ``msg`` and wait for a reply; resend a few times (UDP)."""
+        last: AssertionError | None = None
+        for _ in range(retries):
+            t0 = time.monotonic()
+            self.send(msg)
+            try:
+                return self.wait_for(pred, timeout=timeout / retries, since=t0)[1]
+            except AssertionError as exc:
+                last = exc
+        raise AssertionError(f"no reply to {msg.get_type()}: {last}")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.sock.close()
+
+
+def ack_for(command: int) -> Callable[[Any], bool]:
+    return lambda m: m.get_type() == "COMMAND_ACK" and m.command == command
+
+
+class FleetThread:
+    """A :class:`vehicle_sim.endpoint.Fleet` running in its own thread and event loop (ephemeral ports)."""
+
+    def __init__(self, signing_key: bytes | None = None, **overrides: Any) -> None:
+        from vehicle_sim.config import build_config
+        from vehicle_sim.endpoint import Fleet
+
+        raw: dict[str, Any] = {"count": 1, "base_port": 0, "outs": []}
+        raw.update(overrides)
+        self.config = build_config(raw)
+        self.fleet = Fleet(self.config, signing_key=signing_key)
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self.stats: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread = threading.Thread(target=self._main, name="fleet", daemon=True)
+
+    def _main(self) -> None:
+        try:
+            self.stats = asyncio.run(self.fleet.run(on_ready=self._on_ready))
+        except BaseException as exc:  # reported to the test thread
+            self._error = exc
+            self._ready.set()
+
+    def _on_ready(self, fleet: Any) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._ready.set()
+
+    def start(self, timeout: float = 10.0) -> FleetThread:
+        self._thread.start()
+        assert self._ready.wait(timeout), "fleet did not start"
+        if self._error is not None:
+            raise self._error
+        return self
+
+    @property
+    def ports(self) -> list[int]:
+        return list(self.fleet.ports)
+
+    def call(self, fn: Callable[[], Any], timeout: float = 5.0) -> Any:
+        """Run ``fn`` on the fleet's event loop thread and return its result."""
+        assert self._loop is not None
+        fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
+
+        def _run() -> None:
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:
+                fut.set_exception(exc)
+
+        self._loop.call_soon_threadsafe(_run)
+        return fut.result(timeout)
+
+    def stop(self, timeout: float = 10.0) -> Any:
+        self.fleet.request_stop()
+        self._thread.join(timeout)
+        assert not self._thread.is_alive(), "fleet thread did not stop"
+        return self.stats
+
+    def __enter__(self) -> FleetThread:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        if self._thread.is_alive():
+            self.stop()
+
+
+@pytest.fixture
+def fleet_factory() -> Iterator[Callable[..., FleetThread]]:
+    started: list[FleetThread] = []
+
+    def _make(signing_key: bytes | None = None, **overrides: Any) -> FleetThread:
+        ft = FleetThread(signing_key=signing_key, **overrides).start()
+        started.append(ft)
+        return ft
+
+    yield _make
+    for ft in started:
+        if ft._thread.is_alive():
+            ft.stop()
+
+
+@pytest.fixture
+def client_factory() -> Iterator[Callable[..., MavClient]]:
+    clients: list[MavClient] = []
+
+    def _make(port: int, **kw: Any) -> MavClient:
+        c = MavClient(port, **kw)
+        clients.append(c)
+        return c
+
+    yield _make
+    for c in clients:
+        c.close()
+
+
+class FleetProcess:
+    """``python -m vehicle_sim.cli ...`` as a subprocess; start-up lines parsed for the ports."""
+
+    def __init__(self, args: list[str], timeout: float = 20.0) -> None:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "vehicle_sim.cli", *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env,
+        )
+        self.ports: dict[int, int] = {}
+        self.control_port: int | None = None
+        self.lines: list[str] = []
+        deadline = time.monotonic() + timeout
+        assert self.proc.stdout is not None
+        while time.monotonic() < deadline:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            line = line.rstrip("\n")
+            self.lines.append(line)
+            if (m := STARTUP_RE.match(line)) is not None:
+                self.ports[int(m.group(2))] = int(m.group(4))
+            elif (m := CONTROL_RE.match(line)) is not None:
+                self.control_port = int(m.group(2))
+            elif line.startswith("fleet ready"):
+                return
+        self.kill()
+        raise AssertionError(f"fleet process did not start: {self.lines} {self.stderr_text()}")
+
+    def stderr_text(self) -> str:
+        if self.proc.poll() is None or self.proc.stderr is None:
+            return ""
+        return self.proc.stderr.read()
+
+    def signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def wait(self, timeout: float) -> tuple[int, str, str]:
+        out, err = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out, err
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(5)
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                f.close()
+
+
+@pytest.fixture
+def fleet_process_factory() -> Iterator[Callable[..., FleetProcess]]:
+    procs: list[FleetProcess] = []
+
+    def _make(*args: str) -> FleetProcess:
+        p = FleetProcess(list(args))
+        procs.append(p)
+        return p
+
+    yield _make
+    for p in procs:
+        p.kill()
+
+
+def control(port: int, line: str, timeout: float = 2.0) -> str:
+    """One command to a fleet's loopback text control port."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((LOOPBACK, 0))
+        s.settimeout(timeout)
+        s.sendto(line.encode(), (LOOPBACK, port))
+        data, _ = s.recvfrom(65535)
+        return data.decode()
