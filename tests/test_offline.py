@@ -67,12 +67,24 @@ def test_frftc_beats_flqr_without_saturation(table3: Any, scenario: str) -> None
     assert rows[("FRFTC", scenario)]["ace"] < rows[("FLQR", scenario)]["ace"]
 
 
-@pytest.mark.parametrize("scenario", ["2&5", "1&6", "2&6", "3&6"])
+@pytest.mark.parametrize("scenario", ["1&6", "2&6", "3&6"])
 def test_faulted_follower_one_has_the_largest_errors(table3: Any, scenario: str) -> None:
+    """Ending on the full graph, every follower hears the leader: the faulty F1 stands out."""
     _, rows = table3
     e = rows[("FRFTC", scenario)]["entries"]
     f1 = e["F1_x"] + e["F1_z"]
     assert all(f1 > e[f"F{i}_x"] + e[f"F{i}_z"] for i in (2, 3, 4))
+
+
+def test_line_propagates_the_fault_down_the_chain(table3: Any) -> None:
+    """Ending on the line (2&5), FRFTC's F2..F4 follow the faulty F1 through their neighbour: their x
+    errors grow along the chain, the paper's pattern (4.49 < 4.57 < 4.63 < 4.66). (FLQR's softer
+    gain attenuates along the chain instead; the paper's FLQR row grows, 1.16 .. 1.18.)"""
+    _, rows = table3
+    e = rows[("FRFTC", "2&5")]["entries"]
+    xs = [e[f"F{i}_x"] for i in (2, 3, 4)]
+    assert xs == sorted(xs)
+    assert min(xs) > 0.5 * e["F1_x"]
 
 
 def test_saturation_makes_things_worse(table3: Any) -> None:
@@ -149,7 +161,7 @@ def test_integral_ace_is_dt_independent() -> None:
 
 
 def test_observer_input_option_changes_result() -> None:
-    c = _cfg(table2=[1], methods=["FRFTC"])
+    c = _cfg(table2=[1], methods=["FRFTC"], sim={"observer_input": "commanded"})
     a = _cfg(table2=[1], methods=["FRFTC"], sim={"observer_input": "applied"})
     (b,) = sim.run_scenarios([c, a])
     assert len(b.runs) == 2

@@ -15,8 +15,12 @@ A scenario is a combination of Table 2's fault scenarios (``table2 = [2, 5]`` is
   ``faults.topology_event_s = 10`` (communication events at 10 s).
 * ``formation``: ``h_i = [10 i, 10 i, 0, 0]``, followers start at ``X v(0) + h_i`` plus
   ``initial_error = [5, -5, 0, 0]``; observers start at the true state plus ``observer_error``.
-* ``sim.observer_input = "commanded"``: the ground station feeds each Luenberger observer the
-  input it commanded (it does not know the fault); ``"applied"`` feeds the faulty actuator output.
+* ``sim.observer_input = "applied"``: each Luenberger observer is fed the actuator output the
+  vehicle applied (the vehicles report it in telemetry). This is what eq. (13) writes (the same
+  ``u_i`` in plant and observer) and what makes the error dynamics (14), ``delta' = (A - LC) delta``,
+  true under faults; it also reproduces the paper's FRFTC row 1&6 (ACE 0.05). ``"commanded"`` feeds
+  the command (a GCS blind to the actuators: then ``delta' = (A - LC) delta - B mu u`` and the fault
+  hides in the estimate); ``"clipped"`` clips the command to the known range while saturated.
 * ``sim.l2 = "integral"`` (``sum e^2 dt``, m^2 s, sample-rate independent) or ``"sum"`` (eq. 39
   read literally, m^2); window ``[20, 40)`` s.
 * ``sim.feedforward_midpoint = true``: a held input lags a moving reference by half a step; the
@@ -62,9 +66,12 @@ class SimConfig(_Frozen):
     l2: Literal["integral", "sum"] = Field(
         default="integral", description="squared L2 norm: sum e^2 dt or sum e^2"
     )
-    observer_input: Literal["commanded", "applied"] = Field(
-        default="commanded",
-        description="input fed to the Luenberger observers (the GCS does not know the fault)",
+    observer_input: Literal["commanded", "clipped", "applied"] = Field(
+        default="applied",
+        description="input fed to the Luenberger observers: the actuator output the vehicle applied "
+        "(eq. 13-14, default); the command; the command clipped to the "
+        "known actuator range while saturation is active (anti-windup: the GCS knows the limits, not "
+        "the fault); or the faulty actuator output",
     )
     feedforward_midpoint: bool = Field(
         default=True,

@@ -7,7 +7,7 @@ Vehicles: the leader (node 0) and N followers of plant (38). Per run:
   ``(X, U) = leader_reference(plant, omega)``;
 * followers: start at ``X v(0) + h_i + initial_error``; the consensus law (20) over the graph of
   the moment (``gcs.control.law``), the distributed observer of ``v`` (``gcs.control.observers``),
-  a Luenberger observer per vehicle fed the commanded input (``sim.observer_input``);
+  a Luenberger observer per vehicle fed the applied (default) or commanded input (``sim.observer_input``);
 * actuators: ``(1 - mu(t)) sat(u)`` through ``protocol.faults.apply_actuator`` on the faulted
   vehicles; a failed vehicle (mu = 1) therefore produces zero thrust and sideslip; a follower
   without links (zero row of H) gets its own feedforward ``q`` only.
@@ -307,6 +307,7 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
     h_vec = np.stack([r.h for r in runs])  # (S, N, 4)
     q1 = np.stack([formation_compensation(a, np.linalg.pinv(b), r.h) for r in runs])  # (S, N, 2)
     use_applied = np.array([r.scenario.sim.observer_input == "applied" for r in runs])[:, None, None]
+    use_clipped = np.array([r.scenario.sim.observer_input == "clipped" for r in runs])[:, None, None]
 
     # -- schedules -> per-step tables -------------------------------------------------------
     graphs: list[F64] = []
@@ -378,11 +379,14 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
             else:
                 clipped = (1.0 - mu_k) * np.clip(ucmd, sat_lo[:, None, :], sat_hi[:, None, :])
             uapp = np.where(sat_on[k][..., None], clipped, apply_actuator(ucmd, mu_k))
+            # anti-windup view: the command limited to the known range, the unknown fault left out
+            ulim = np.where(sat_on[k][..., None], np.clip(ucmd, sat_lo[:, None, :], sat_hi[:, None, :]), ucmd)
+            uobs = np.where(use_applied, uapp, np.where(use_clipped, ulim, ucmd))
         else:
             uapp = apply_actuator(ucmd, mu_k)
+            uobs = np.where(use_applied, uapp, ucmd)
         u_cmd_hist[k] = ucmd
         u_app_hist[k] = uapp
-        uobs = np.where(use_applied, uapp, ucmd)
         # exact ZOH steps
         x_new = x @ ad_t + uapp @ bd_t
         xh = xh @ o_ad + uobs @ o_bd + y @ o_ld
