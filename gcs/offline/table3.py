@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.offline.config import FIGURE_SCENARIOS, TABLE3_ROWS, ScenarioConfig, shipped_scenario
+from gcs.offline.paper import paper_row
 from gcs.offline.simulator import BatchResult, Progress, rows_of, run_scenarios
 
 
@@ -58,12 +59,37 @@ def to_markdown(rows: Sequence[dict[str, Any]], title: str = "Table 3") -> str:
     return "\n".join(lines) + "\n"
 
 
+def to_comparison_markdown(rows: Sequence[dict[str, Any]]) -> str:
+    """Each row next to the paper's printed one (paper first, then this project's run)."""
+    names = entry_names(rows)
+    unit = "m^2 s" if rows and rows[0].get("l2") == "integral" else "m^2"
+    head = ["Method", "Scenario", "source", *names, "ACE"]
+    lines = [
+        "# Table 3: the paper's rows next to this project's",
+        "",
+        f"Paper: m^2 as printed. This project: {unit}, window {rows[0]['window_s'] if rows else '?'} s.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] * len(head)) + "|",
+    ]
+    for r in rows:
+        paper = paper_row(r["method"], r["scenario"])
+        if paper is not None:
+            cells = [r["method"], r["scenario"], "paper", *(f"{paper[n]:.2f}" for n in names)]
+            lines.append("| " + " | ".join([*cells, f"{paper['ACE']:.2f}"]) + " |")
+        ours = [r["method"], r["scenario"], "ours", *(f"{r['entries'][n]:.2f}" for n in names)]
+        lines.append("| " + " | ".join([*ours, f"**{r['ace']:.2f}**"]) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def write_rows(out: Path, rows: Sequence[dict[str, Any]], stem: str = "table3") -> list[Path]:
     """Write ``stem.md``, ``stem.csv`` and ``stem.json`` into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     names = entry_names(rows)
     md = out / f"{stem}.md"
     md.write_text(to_markdown(rows))
+    cmp_md = out / f"{stem}_vs_paper.md"
+    cmp_md.write_text(to_comparison_markdown(rows))
     cs = out / f"{stem}.csv"
     with cs.open("w", newline="") as fh:
         w = csv.writer(fh)
@@ -72,7 +98,7 @@ def write_rows(out: Path, rows: Sequence[dict[str, Any]], stem: str = "table3") 
             w.writerow([r["method"], r["scenario"], *(repr(r["entries"][n]) for n in names), repr(r["ace"])])
     js = out / f"{stem}.json"
     js.write_text(json.dumps({"rows": list(rows)}, indent=2))
-    return [md, cs, js]
+    return [md, cmp_md, cs, js]
 
 
 def write_result(out: Path, rows: Sequence[dict[str, Any]], scenario: ScenarioConfig) -> Path:
