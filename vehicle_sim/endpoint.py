@@ -454,6 +454,7 @@ class VehicleLink:
             "AUTOPILOT_VERSION_REQUEST": self._on_autopilot_version_request,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
             "SETUP_SIGNING": self._on_setup_signing,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
         }
 
     # ------------------------------------------------------------------------------ output
@@ -538,6 +539,10 @@ class VehicleLink:
         ch: Channel | None = None
         for msg in msgs:
             if not self._accept(msg):
+                if self._is_valid_v1(msg):
+                    # A real MAVLink 1 speaker (valid CRC): its frames are ignored, but its address is
+                    # remembered so it receives our MAVLink 2 stream and can switch (mavutil does).
+                    self._channel_for(addr, t)
                 continue
             valid += 1
             if ch is None:
@@ -546,6 +551,13 @@ class VehicleLink:
             self._dispatch(msg, ch, t)
         if valid == 0:
             st.rx_invalid_datagrams += 1
+
+    @staticmethod
+    def _is_valid_v1(msg: Any) -> bool:
+        if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
+            return False
+        buf = msg.get_msgbuf()
+        return bool(buf) and buf[0] == ml.PROTOCOL_MARKER_V1
 
     def _accept(self, msg: Any) -> bool:
         st = self.stats
@@ -629,6 +641,26 @@ class VehicleLink:
             self._logged_types.add("SETUP_SIGNING")
             log.warning("vehicle %d: SETUP_SIGNING over the air ignored: the key comes from the key file",
                         self.sysid)
+
+    def _on_ftp(self, msg: Any, ch: Channel, t: float) -> None:
+        # No MAVLink FTP: NAK at once (MAVProxy then fetches parameters with PARAM_REQUEST_LIST
+        # instead of waiting for its FTP timeout). NAK payload: seq+1, session, opcode 129 (NAK),
+        # size 1, req_opcode, burst 0, pad, offset 0, data[0] = error (10 FileNotFound, 7 Unknown).
+        req = bytes(msg.payload)
+        if len(req) < 12:
+            return
+        seq = int.from_bytes(req[0:2], "little")
+        opcode = req[3]
+        error = 10 if opcode in (4, 6, 13) else 7  # OpenFileRO/CreateFile/... -> FileNotFound
+        payload = bytearray(251)
+        payload[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+        payload[2] = req[2]
+        payload[3] = 129
+        payload[4] = 1
+        payload[5] = opcode
+        payload[12] = error
+        nak = ml.MAVLink_file_transfer_protocol_message(0, ch.src_sysid, ch.src_compid, list(payload))
+        self.reply(nak, ch)
 
     def _on_mission_request_list(self, msg: Any, ch: Channel, t: float) -> None:
         # No mission storage: an empty mission (and fence/rally) so a GCS's download completes.
@@ -931,8 +963,10 @@ class VehicleLink:
             total = max(1, st.rx_datagrams)
             drop = _clamp_int(10000.0 * st.rx_invalid_datagrams / total, 0, 10000)
             return ml.MAVLink_sys_status_message(
-                _SENSORS, _SENSORS, _SENSORS, _clamp_int(self.load * 1000.0, 0, 1000), 12600, -1, -1,
-                drop, min(st.rx_rejected, 65535), 0, 0, 0, 0,
+                # GEOFENCE healthy (no fence, never breached: MAVProxy says "fence breach" otherwise)
+                _SENSORS, _SENSORS, _SENSORS | ml.MAV_SYS_STATUS_GEOFENCE,
+                _clamp_int(self.load * 1000.0, 0, 1000), 12600, -1, -1, drop,
+                min(st.rx_rejected, 65535), 0, 0, 0, 0,
             )
         if mid == MSG_SYSTEM_TIME:
             return ml.MAVLink_system_time_message(int(self.wall_clock() * 1e6), ms)
@@ -1037,7 +1071,11 @@ class VehicleLink:
 
     def tick(self, t: float) -> None:
         self.step(t)
-        self.send_telemetry(t)
+        try:
+            self.send_telemetry(t)
+        except Exception:
+            self.stats.step_errors += 1
+            self._log_error("telemetry failed")
 
     def _expire_peers(self, t: float) -> None:
         for addr, ch in list(self.channels.items()):
