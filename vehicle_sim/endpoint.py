@@ -36,6 +36,7 @@ import hashlib
 import json
 import logging
 import math
+import socket
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Iterable
@@ -1338,6 +1339,10 @@ class Fleet:
                     raise FleetError(f"vehicle {i}: cannot bind udp {cfg.bind}:{port}: "
                                      f"{exc.strerror}") from exc
                 transports.append(transport)
+                sock = transport.get_extra_info("socket")
+                if sock is not None:  # room for bursts (capped by net.core.rmem_max)
+                    with contextlib.suppress(OSError):
+                        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
                 holder["t"] = transport
                 self.links.append(link)
                 queues.append(q)
