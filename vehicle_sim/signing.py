@@ -20,7 +20,9 @@ COMMAND_LONG, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GL
 SET_MODE, PARAM_SET, SETUP_SIGNING, MISSION_* writes -- and accepted otherwise (HEARTBEAT,
 PARAM_REQUEST_*, REQUEST_DATA_STREAM, TIMESYNC), so an unsigned observer can still watch and
 read parameters but cannot fly or reconfigure the aircraft. With ``strict=True`` every unsigned
-frame is dropped, as ArduPilot does once signing is on.
+frame is dropped, as ArduPilot does once signing is on. The vehicle parameter ``SIGNING_REQUIRE``
+(set to 1 by the fleet when a key is configured) switches the unsigned-frame rejection at run time;
+a wrong signature or a replay is rejected whatever it says.
 
 Replay protection follows the MAVLink signing spec: the 48-bit timestamp (10 us units since
 2015-01-01 00:00:00 UTC) must grow per (link id, sysid, compid) stream; a new stream is accepted
