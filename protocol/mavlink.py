@@ -26,7 +26,9 @@ the heading angle changes sign: ``psi_V`` is counter-clockwise positive seen fro
 
 from __future__ import annotations
 
+import hashlib
 import math
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -64,6 +66,7 @@ __all__ = [
     "TYPE_MASK_VEL",
     "VEHICLE_COMPID",
     "WP_LOITER_RAD",
+    "FrameEncoder",
     "Home",
     "PlaneMode",
     "PositionTargetTypemask",
@@ -147,6 +150,65 @@ def make_codec(
         )
         mav.signing.allow_unsigned_callback = allow_unsigned_callback
     return mav
+
+
+_FRAME_HEADER = struct.Struct("<BBBBBBBHB")
+_FRAME_CRC = struct.Struct("<H")
+_SIGN_BLOCK = struct.Struct("<BQ")
+_MCRF4XX: Callable[[bytes, int], int] | None = getattr(mavlink2, "mcrf4xx", None)
+
+
+def _crc16(data: bytes) -> int:
+    """CRC-16/MCRF4XX of ``data`` (the MAVLink X.25 checksum), pymavlink's fastcrc path when present."""
+    if _MCRF4XX is not None:
+        return int(_MCRF4XX(data, 0xFFFF))
+    return int(mavlink2.x25crc(data).crc)  # pragma: no cover - pymavlink without fastcrc
+
+
+class FrameEncoder:
+    """Packs one message type straight into a MAVLink 2 frame, byte for byte what
+    ``mavlink2.MAVLink_<type>_message(*fields).pack(mav)`` returns (trailing-zero truncation,
+    CRC with the type's crc_extra, signing when ``mav`` signs), without building a message object.
+
+    For the telemetry hot path of the vehicles: ``pack(mav, *fields)`` takes the fields in the
+    message constructor's order (extension fields included, no defaults) and, like ``msg.pack``,
+    does not advance ``mav.seq`` (the caller does). Only types without array fields.
+    """
+
+    __slots__ = ("_crc_extra", "_id_hi", "_id_lo", "_payload", "_wire", "msgid", "msgname")
+
+    def __init__(self, msg_cls: type[mavlink2.MAVLink_message]) -> None:
+        if any(getattr(msg_cls, "array_lengths", ())):
+            raise ValueError(f"{msg_cls.msgname}: FrameEncoder does not pack array fields")
+        names = list(msg_cls.fieldnames)
+        ordered = list(msg_cls.ordered_fieldnames)
+        wire = tuple(names.index(n) for n in ordered)
+        self.msgid: int = int(msg_cls.id)
+        self.msgname: str = str(msg_cls.msgname)
+        self._payload = struct.Struct(msg_cls.unpacker.format)
+        self._wire: tuple[int, ...] | None = None if wire == tuple(range(len(names))) else wire
+        self._crc_extra = bytes([msg_cls.crc_extra])
+        self._id_lo, self._id_hi = self.msgid & 0xFFFF, self.msgid >> 16
+
+    def pack(self, mav: mavlink2.MAVLink, *fields: float) -> bytes:
+        if self._wire is not None:
+            fields = tuple(fields[i] for i in self._wire)
+        payload = self._payload.pack(*fields)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:
+            plen -= 1
+        signing = mav.signing
+        signed = bool(signing.sign_outgoing)
+        frame = _FRAME_HEADER.pack(MAVLINK2_STX, plen, mavlink2.MAVLINK_IFLAG_SIGNED if signed else 0, 0,
+                                   mav.seq, mav.srcSystem, mav.srcComponent, self._id_lo, self._id_hi)
+        frame += payload[:plen]
+        crc = _crc16(frame[1:] + self._crc_extra)
+        frame += _FRAME_CRC.pack(crc)
+        if signed:
+            frame += _SIGN_BLOCK.pack(signing.link_id, signing.timestamp)[:7]
+            frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
+            signing.timestamp += 1
+        return frame
 
 
 # ------------------------------------------------------------------------------------------- modes

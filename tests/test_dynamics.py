@@ -210,3 +210,33 @@ def test_invalid_inputs() -> None:
     with pytest.raises(ValueError):
         AirframeParams(mass_kg=0.0)
     assert step(OP, U0, 0.0) is OP
+
+
+def _rk4_arrays(state: PlaneState, cmd: ActuatorCommand, dt: float) -> np.ndarray:
+    """Classic RK4 on derivatives() with numpy arrays: the reference for the float fast path."""
+    def f(x: np.ndarray) -> np.ndarray:
+        return derivatives(PlaneState.from_array(x, state.alt_m), cmd, AF)
+
+    x = state.as_array()
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(-1e4, 1e4), st.floats(-1e4, 1e4), st.floats(0.0, 80.0), st.floats(-math.pi, math.pi),
+    st.floats(0.0, 45.0), st.floats(-1.0, 1.0), st.floats(1e-4, 0.05),
+)
+def test_float_rk4_matches_array_rk4(n: float, e: float, v: float, psi: float, p: float, b: float,
+                                     dt: float) -> None:
+    s0 = PlaneState(n, e, 100.0, v, psi)
+    u = ActuatorCommand(p, b)
+    ref = _rk4_arrays(s0, u, dt)
+    got = step(s0, u, dt, AF)
+    assert got.north_m == pytest.approx(ref[0], abs=1e-9)
+    assert got.east_m == pytest.approx(ref[1], abs=1e-9)
+    assert got.speed_mps == pytest.approx(max(ref[2], 0.0), abs=1e-9)
+    assert math.remainder(got.psi_v_rad - ref[3], 2.0 * math.pi) == pytest.approx(0.0, abs=1e-9)

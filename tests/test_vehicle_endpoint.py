@@ -45,6 +45,42 @@ def _rate(times: list[float]) -> float:
 # ------------------------------------------------------------------------- pure pieces
 
 
+@pytest.mark.parametrize("key", [None, bytes(range(1, 33))])
+def test_frame_encoder_is_byte_identical_to_pymavlink_pack(key: bytes | None) -> None:
+    cases: list[tuple[Any, tuple[Any, ...]]] = [
+        (ml.MAVLink_local_position_ned_message, (5, 1.5, -2.0, 0.0, 0.0, 0.0, 0.0)),
+        (ml.MAVLink_local_position_ned_message, (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),  # all-zero payload
+        (ml.MAVLink_vfr_hud_message, (31.4, 31.4, 270, 22, 684.0, 0.0)),  # wire order != field order
+        (ml.MAVLink_heartbeat_message, (1, 3, 217, 15, 4, 3)),
+        (ml.MAVLink_attitude_message, (1000, 0.1, 0.0, -1.0, 0.0, 0.0, 0.02)),
+        (ml.MAVLink_global_position_int_message, (77, -353632610, 1491652300, 684000, 100000, 3141, -5, 0,
+                                                  9000)),
+        (ml.MAVLink_sys_status_message, (1, 2, 3, 500, 12600, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)),
+    ]
+    a = pm.make_codec(3, signing_key=key, link_id=7, initial_timestamp=123456)
+    b = pm.make_codec(3, signing_key=key, link_id=7, initial_timestamp=123456)
+    for seq, (cls, fields) in enumerate(cases):
+        a.seq = b.seq = (250 + seq) % 256
+        assert pm.FrameEncoder(cls).pack(b, *fields) == cls(*fields).pack(a), cls.msgname
+        assert b.signing.timestamp == a.signing.timestamp
+    with pytest.raises(ValueError, match="array"):
+        pm.FrameEncoder(ml.MAVLink_statustext_message)
+
+
+def test_fast_telemetry_frames_equal_the_generic_builder() -> None:
+    from vehicle_sim.vehicle import SimVehicle
+
+    link = VehicleLink(SimVehicle(4), home=pm.DEFAULT_HOME, stream_rates_hz={}, send=lambda b, a: None)
+    for k in range(1, 60):
+        link.vehicle.step(k * 0.01, 0.01)
+    tel = link.vehicle.telemetry()
+    for mid, fast in link._fast.items():
+        link.tx.seq = 17
+        got = fast(tel)
+        link.tx.seq = 17
+        assert got == link._build(mid, tel, tel.t_s).pack(link.tx), mid
+
+
 def test_deadline_scheduler_counts_late_steps_without_drift() -> None:
     now = [100.0]
     s = DeadlineScheduler(0.01, clock=lambda: now[0])

@@ -206,3 +206,21 @@ def test_params_set_directly_on_store_also_apply() -> None:
     ps.set(pm.SIM_FLT_TYPE, 3)
     _steps(v, 1.1)
     assert v.telemetry().thrust_n == 0.0
+
+
+@given(st.sampled_from([0, 1, 2, 3]), st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.5, 40.0),
+       st.floats(0.0, 30.0), st.booleans(), st.floats(-60.0, 60.0), st.floats(-1.5, 1.5),
+       st.floats(0.0, 100.0))
+def test_scalar_apply_matches_shared_vectorized_model(kind: int, mu_p: float, mu_b: float, period: float,
+                                                      start: float, sat: bool, p: float, b: float,
+                                                      t: float) -> None:
+    from vehicle_sim.faults import apply_reference
+
+    params = ParamStore({pm.SIM_FLT_TYPE: kind, pm.SIM_FLT_MU_P: mu_p, pm.SIM_FLT_MU_B: mu_b,
+                         pm.SIM_FLT_PERIOD: period, pm.SIM_FLT_START: start,
+                         pm.SIM_SAT_ENABLE: int(sat), pm.SIM_SAT_P_MAX: 45.0, pm.SIM_SAT_B_MAX: 1.0})
+    cfg = FaultConfig.from_params(params, now_s=1.0, boot_s=0.5)
+    got = apply(cfg, ActuatorCommand(p, b), t)
+    ref = apply_reference(cfg, ActuatorCommand(p, b), t)
+    assert got.thrust_n == pytest.approx(ref.thrust_n, abs=1e-12)
+    assert got.beta_rad == pytest.approx(ref.beta_rad, abs=1e-12)

@@ -71,8 +71,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from protocol import mavlink as pm
 from protocol.mavlink import PlaneMode
 from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState
@@ -160,6 +158,11 @@ class _Stream:
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """np.clip for one float (NaN passes through, as np.clip does)."""
+    return lo if x < lo else hi if x > hi else float(x)
 
 
 def _finite(v: Vec3 | None) -> bool:
@@ -328,9 +331,10 @@ class Autopilot:
 
     def cruise_speed_mps(self) -> float:
         v = self.target_speed_mps
+        p = self.params
         if v is None:
-            v = self.params.get(pm.AIRSPEED_CRUISE)
-        return float(np.clip(v, self.params.get(pm.AIRSPEED_MIN), self.params.get(pm.AIRSPEED_MAX)))
+            v = p.get(pm.AIRSPEED_CRUISE)
+        return float(_clip(v, p.get(pm.AIRSPEED_MIN), p.get(pm.AIRSPEED_MAX)))
 
     def command(self, t_s: float, state: PlaneState) -> ActuatorCommand:
         """Actuator command (before faults) for the current mode at ``t_s``."""
@@ -346,28 +350,37 @@ class Autopilot:
         return self._to_actuators(state, a_t, rate)
 
     def _track(self, t_s: float, state: PlaneState, s: _Stream) -> tuple[float, float]:
+        # Plain-float arithmetic (the per-step hot path); same formulas as the module doc.
         g = self.gains
         # signed: a setpoint stamped after the state time (sent just before the step) is moved back
-        dt = float(np.clip(t_s - s.t_s, -g.max_extrapolation_s, g.max_extrapolation_s))
-        acc = np.asarray(s.acc)
-        vel_sp = np.asarray(s.vel) + acc * dt
+        ext = g.max_extrapolation_s
+        dt = _clip(t_s - s.t_s, -ext, ext)
+        an, ae = s.acc
+        vn0, ve0 = s.vel
+        vdn = vn0 + an * dt
+        vde = ve0 + ae * dt
         chi = state.yaw_ned_rad
-        t_hat = np.array([math.cos(chi), math.sin(chi)])
-        n_hat = np.array([-math.sin(chi), math.cos(chi)])
-        v_des = vel_sp
+        c, si = math.cos(chi), math.sin(chi)
         if s.pos is not None:
-            pos_sp = np.asarray(s.pos) + np.asarray(s.vel) * dt + 0.5 * acc * dt * dt
-            corr = g.pos_gain_1ps * (pos_sp - np.array([state.north_m, state.east_m]))
-            norm = float(np.hypot(corr[0], corr[1]))
+            half_dt2 = 0.5 * dt * dt
+            kp = g.pos_gain_1ps
+            cn = kp * (s.pos[0] + vn0 * dt + an * half_dt2 - state.north_m)
+            ce = kp * (s.pos[1] + ve0 * dt + ae * half_dt2 - state.east_m)
+            norm = math.hypot(cn, ce)
             if norm > g.max_pos_correction_mps:
-                corr *= g.max_pos_correction_mps / norm
-            v_des = vel_sp + corr
-        speed_des = float(np.clip(np.hypot(v_des[0], v_des[1]), self.params.get(pm.AIRSPEED_MIN),
-                                  self.params.get(pm.AIRSPEED_MAX)))
-        chi_des = math.atan2(v_des[1], v_des[0]) if np.hypot(v_des[0], v_des[1]) > 1e-6 else chi
+                scale = g.max_pos_correction_mps / norm
+                cn *= scale
+                ce *= scale
+            vdn += cn
+            vde += ce
+        p = self.params
+        speed = math.hypot(vdn, vde)
+        speed_des = _clip(speed, p.get(pm.AIRSPEED_MIN), p.get(pm.AIRSPEED_MAX))
+        chi_des = math.atan2(vde, vdn) if speed > 1e-6 else chi
         v = max(state.speed_mps, af_guard(self.airframe))
-        a_t = float(acc @ t_hat) + g.vel_gain_1ps * (speed_des - state.speed_mps)
-        rate = float(acc @ n_hat) / v + g.vel_gain_1ps * _wrap(chi_des - chi)
+        kv = g.vel_gain_1ps
+        a_t = (an * c + ae * si) + kv * (speed_des - state.speed_mps)
+        rate = (an * -si + ae * c) / v + kv * _wrap(chi_des - chi)
         return a_t, rate
 
     def _loiter(self, state: PlaneState, center: tuple[float, float]) -> tuple[float, float]:
@@ -397,10 +410,10 @@ class Autopilot:
         af = self.airframe
         v = max(state.speed_mps, af.min_speed_guard_mps)
         thrust = af.mass_kg * a_t + af.drag_n(state.speed_mps, self._last_beta)
-        thrust = float(np.clip(thrust, 0.0, af.thrust_max_n))
+        thrust = _clip(thrust, 0.0, af.thrust_max_n)
         beta = -af.mass_kg * v * yaw_rate / (thrust + af.side_force_n_per_rad)
         bmax = self.gains.beta_max_rad
-        beta = float(np.clip(beta, -bmax, bmax))
+        beta = _clip(beta, -bmax, bmax)
         self._last_beta = beta
         return ActuatorCommand(thrust, beta)
 

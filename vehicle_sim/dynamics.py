@@ -44,6 +44,8 @@ __all__ = [
     "analytic_jacobians",
     "derivatives",
     "linearize",
+    "psi_rate_scalar",
+    "rk4_scalar",
     "step",
 ]
 
@@ -204,6 +206,62 @@ def derivatives(state: PlaneState, cmd: ActuatorCommand, params: AirframeParams 
     return _f(state.as_array(), cmd.as_array(), params)
 
 
+def _coeffs(p: AirframeParams) -> tuple[float, float, float, float, float]:
+    """(c_D, c_beta, m, Y_beta, V guard) as plain floats, cached per airframe."""
+    c = p.__dict__.get("_coeffs_cache")
+    if c is None:
+        c = (p.drag_coeff_kg_per_m, p.sideslip_drag_n_per_rad2, p.mass_kg, p.side_force_n_per_rad,
+             p.min_speed_guard_mps)
+        object.__setattr__(p, "_coeffs_cache", c)
+    return c  # type: ignore[no-any-return]
+
+
+def rk4_scalar(
+    north: float, east: float, v: float, psi: float, thrust: float, beta: float, dt_s: float,
+    params: AirframeParams = DEFAULT_AIRFRAME,
+) -> tuple[float, float, float, float]:
+    """One classic RK4 step of eq. (2) in plain floats: (x, z, v, psi_V) -> (x, z, max(v, 0), wrap(psi_V)).
+
+    The arithmetic of :func:`step` without the dataclass/array round trips (the hot path of the fleet).
+    """
+    cd, cb, m, yb, guard = _coeffs(params)
+    side = (thrust + yb) * beta / m
+    along = thrust - cb * beta * beta
+    cos, sin = math.cos, math.sin
+    # k1
+    v1, p1 = v, psi
+    dv1 = (along - cd * v1 * abs(v1)) / m
+    dp1 = side / max(abs(v1), guard)
+    # k2
+    v2 = v + 0.5 * dt_s * dv1
+    p2 = psi + 0.5 * dt_s * dp1
+    dv2 = (along - cd * v2 * abs(v2)) / m
+    dp2 = side / max(abs(v2), guard)
+    # k3
+    v3 = v + 0.5 * dt_s * dv2
+    p3 = psi + 0.5 * dt_s * dp2
+    dv3 = (along - cd * v3 * abs(v3)) / m
+    dp3 = side / max(abs(v3), guard)
+    # k4
+    v4 = v + dt_s * dv3
+    p4 = psi + dt_s * dp3
+    dv4 = (along - cd * v4 * abs(v4)) / m
+    dp4 = side / max(abs(v4), guard)
+    h6 = dt_s / 6.0
+    dn = v1 * cos(p1) + 2.0 * v2 * cos(p2) + 2.0 * v3 * cos(p3) + v4 * cos(p4)
+    de = -(v1 * sin(p1) + 2.0 * v2 * sin(p2) + 2.0 * v3 * sin(p3) + v4 * sin(p4))
+    vn = v + h6 * (dv1 + 2.0 * dv2 + 2.0 * dv3 + dv4)
+    pn = psi + h6 * (dp1 + 2.0 * dp2 + 2.0 * dp3 + dp4)
+    return (north + h6 * dn, east + h6 * de, vn if vn > 0.0 else 0.0,
+            (pn + math.pi) % (2.0 * math.pi) - math.pi)
+
+
+def psi_rate_scalar(v: float, thrust: float, beta: float, params: AirframeParams = DEFAULT_AIRFRAME) -> float:
+    """psi_V' of eq. (2) (rad/s) in plain floats (the 4th component of :func:`derivatives`)."""
+    _cd, _cb, m, yb, guard = _coeffs(params)
+    return (thrust + yb) * beta / (m * max(abs(v), guard))
+
+
 def step(
     state: PlaneState, cmd: ActuatorCommand, dt_s: float, params: AirframeParams = AirframeParams()
 ) -> PlaneState:
@@ -212,14 +270,9 @@ def step(
         raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
     if dt_s == 0.0:
         return state
-    x = state.as_array()
-    u = cmd.as_array()
-    k1 = _f(x, u, params)
-    k2 = _f(x + 0.5 * dt_s * k1, u, params)
-    k3 = _f(x + 0.5 * dt_s * k2, u, params)
-    k4 = _f(x + dt_s * k3, u, params)
-    xn = x + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return PlaneState(float(xn[0]), float(xn[1]), state.alt_m, max(float(xn[2]), 0.0), _wrap_pi(float(xn[3])))
+    n, e, v, psi = rk4_scalar(state.north_m, state.east_m, state.speed_mps, state.psi_v_rad,
+                              float(cmd.thrust_n), float(cmd.beta_rad), dt_s, params)
+    return PlaneState(n, e, state.alt_m, v, psi)
 
 
 def linearize(

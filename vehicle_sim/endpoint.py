@@ -147,6 +147,16 @@ _GUIDED_LIKE = {pm.PlaneMode.AUTO, pm.PlaneMode.RTL, pm.PlaneMode.LOITER, pm.Pla
 _MANUAL_LIKE = {pm.PlaneMode.MANUAL, pm.PlaneMode.TRAINING, pm.PlaneMode.ACRO}
 
 _INT32_MAX = 2**31 - 1
+
+#: Streams at this interval or shorter start with a per-vehicle phase (VehicleLink._stream_phase).
+_PHASED_MAX_INTERVAL_S = 0.1
+
+#: Byte-identical fast encoders of the high-rate streams (see protocol.mavlink.FrameEncoder).
+_ENC_HEARTBEAT = pm.FrameEncoder(ml.MAVLink_heartbeat_message)
+_ENC_LOCAL_POSITION_NED = pm.FrameEncoder(ml.MAVLink_local_position_ned_message)
+_ENC_GLOBAL_POSITION_INT = pm.FrameEncoder(ml.MAVLink_global_position_int_message)
+_ENC_ATTITUDE = pm.FrameEncoder(ml.MAVLink_attitude_message)
+_ENC_VFR_HUD = pm.FrameEncoder(ml.MAVLink_vfr_hud_message)
 _HEADER_LEN_V1 = ml.HEADER_LEN_V1
 
 #: Messages we receive and deliberately do nothing with (no "unhandled" log for them).
@@ -440,6 +450,15 @@ class VehicleLink:
         self._last_expiry_s = 0.0
         self._t = 0.0
         self.load = 0.0  # fraction of a physics period spent on this vehicle (SYS_STATUS.load)
+        #: Earliest stream deadline over all channels (-inf: recompute at the next tick).
+        self._next_due = -math.inf
+        self._fast: dict[int, Callable[[Any], bytes]] = {
+            MSG_HEARTBEAT: self._frame_heartbeat,
+            MSG_LOCAL_POSITION_NED: self._frame_local_position,
+            MSG_GLOBAL_POSITION_INT: self._frame_global_position,
+            MSG_ATTITUDE: self._frame_attitude,
+            MSG_VFR_HUD: self._frame_vfr_hud,
+        }
         self._handlers: dict[str, Callable[[Any, Channel, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "PARAM_REQUEST_LIST": self._on_param_request_list,
@@ -470,17 +489,22 @@ class VehicleLink:
         return buf
 
     def _deliver(self, buf: bytes, addrs: Iterable[Addr]) -> None:
+        """Send the same encoded frame to every address (backpressure checked once per frame)."""
+        st = self.stats
+        if self._can_send is not None and not self._can_send():
+            st.tx_dropped_backpressure += len(list(addrs))
+            return
+        send = self._send_raw
+        n = 0
         for addr in addrs:
-            if self._can_send is not None and not self._can_send():
-                self.stats.tx_dropped_backpressure += 1
-                continue
             try:
-                self._send_raw(buf, addr)
+                send(buf, addr)
             except OSError:
-                self.stats.tx_errors += 1
+                st.tx_errors += 1
                 continue
-            self.stats.tx_messages += 1
-            self.stats.tx_bytes += len(buf)
+            n += 1
+        st.tx_messages += n
+        st.tx_bytes += n * len(buf)
 
     def send_to(self, msg: Any, addrs: Iterable[Addr]) -> None:
         addrs = list(addrs)
@@ -509,6 +533,7 @@ class VehicleLink:
                 log.info("vehicle %d: forgetting peer %s:%d (peer table full)", self.sysid, *oldest.addr)
             ch = Channel(addr, False, t)
             self.channels[addr] = ch
+            self._next_due = -math.inf
             log.info("vehicle %d: new peer %s:%d", self.sysid, *addr)
         ch.last_seen_s = t
         return ch
@@ -863,6 +888,7 @@ class VehicleLink:
         else:
             ch.overrides[mid] = us * 1e-6
         ch.due[mid] = t  # (re)start the stream now
+        self._next_due = -math.inf
         return ml.MAV_RESULT_ACCEPTED
 
     def _on_request_data_stream(self, msg: Any, ch: Channel, t: float) -> None:
@@ -873,6 +899,7 @@ class VehicleLink:
         for mid in group:
             ch.overrides[mid] = (1.0 / rate) if rate > 0 else math.inf
             ch.due[mid] = t
+        self._next_due = -math.inf
 
     # setpoints -------------------------------------------------------------------------
 
@@ -1034,27 +1061,51 @@ class VehicleLink:
             log.info("vehicle %d: t=%.2f %s: %s", self.sysid, ev.t_s, ev.kind, ev.text)
             self.broadcast(ml.MAVLink_statustext_message(int(ev.severity), text))
 
+    def _stream_phase(self, iv: float) -> float:
+        """Start offset of a new high-rate stream (10 Hz and faster): the vehicles of a fleet are
+        spread over the physics steps of one interval, so the fleet's telemetry load is even over
+        the steps instead of a burst every other step. Slower streams (HEARTBEAT...) start at once."""
+        if not iv <= _PHASED_MAX_INTERVAL_S:
+            return 0.0
+        steps = int(iv / self.dt + 1e-6)
+        return ((self.sysid - 1) % steps) * self.dt if steps > 1 else 0.0
+
     def send_telemetry(self, t: float) -> None:
-        """Send every stream that is due on some channel at ``t`` (encoded once per message)."""
-        refresh_outgoing_timestamp(self.tx, self.wall_clock())
+        """Send every stream that is due on some channel at ``t`` (each message encoded once)."""
         if t - self._last_expiry_s >= 1.0:
             self._last_expiry_s = t
             self._expire_peers(t)
-        tel = None
         eps = 1e-6
+        if t + eps >= self._next_due:
+            self._send_due_streams(t, eps)
+        if self._param_queue:
+            self._pump_params()
+
+    def _send_due_streams(self, t: float, eps: float) -> None:
+        refresh_outgoing_timestamp(self.tx, self.wall_clock())
+        tel = None
+        inf = math.inf
+        next_due = inf
+        channels = self.channels.values()
         for mid in STREAM_IDS:
+            default = self.default_interval[mid]
             due_addrs: list[Addr] = []
-            for ch in self.channels.values():
-                iv = self._interval(ch, mid)
-                if math.isinf(iv):
+            for ch in channels:
+                iv = ch.overrides.get(mid, default)
+                if iv == inf:
                     continue
-                nd = ch.due.get(mid)
+                due = ch.due
+                nd = due.get(mid)
                 if nd is None:
-                    nd = ch.due[mid] = t
+                    nd = due[mid] = t + self._stream_phase(iv)
                 if t + eps >= nd:
                     due_addrs.append(ch.addr)
                     nd += iv
-                    ch.due[mid] = nd if nd > t + eps else t + iv
+                    if nd <= t + eps:
+                        nd = t + iv
+                    due[mid] = nd
+                if nd < next_due:
+                    next_due = nd
             if not due_addrs:
                 continue
             if self.link_cut:
@@ -1062,13 +1113,59 @@ class VehicleLink:
                 continue
             if tel is None:
                 tel = self.vehicle.telemetry()
+            fast = self._fast.get(mid)
+            if fast is not None:
+                self._deliver(fast(tel), due_addrs)
+                continue
             built = self._build(mid, tel, t)
             if built is None:
                 continue
             for m in built if isinstance(built, list) else [built]:
                 self._deliver(self._encode(m), due_addrs)
-        if self._param_queue:
-            self._pump_params()
+        self._next_due = next_due
+
+    # fast frames (FrameEncoder: the bytes of _build(...) + _encode, without message objects) ----
+
+    def _frame(self, enc: pm.FrameEncoder, *fields: float) -> bytes:
+        tx = self.tx
+        buf = enc.pack(tx, *fields)
+        tx.seq = (tx.seq + 1) % 256
+        return buf
+
+    def _frame_heartbeat(self, tel: Any) -> bytes:
+        status = ml.MAV_STATE_CRITICAL if getattr(tel, "failsafe", False) else ml.MAV_STATE_ACTIVE
+        return self._frame(_ENC_HEARTBEAT, ml.MAV_TYPE_FIXED_WING, ml.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                           base_mode_for(tel.mode, tel.armed), int(tel.mode), status, 3)
+
+    def _frame_local_position(self, tel: Any) -> bytes:
+        n, e, d = tel.pos_ned_m
+        vn, ve, vd = tel.vel_ned_mps
+        return self._frame(_ENC_LOCAL_POSITION_NED, int(tel.t_s * 1000) & 0xFFFFFFFF,
+                           float(n), float(e), float(d), float(vn), float(ve), float(vd))
+
+    def _frame_global_position(self, tel: Any) -> bytes:
+        n, e, d = (float(v) for v in tel.pos_ned_m)
+        vn, ve, vd = (float(v) for v in tel.vel_ned_mps)
+        lat, lon, alt = pm.ned_to_global(self.home, n, e, d)
+        hdg = _clamp_int(float(tel.heading_deg) * 100.0, -(2**31), 2**31) % 36000
+        return self._frame(
+            _ENC_GLOBAL_POSITION_INT, int(tel.t_s * 1000) & 0xFFFFFFFF, pm.deg_to_e7(lat), pm.deg_to_e7(lon),
+            _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1), _clamp_int(-d * 1000.0, -(2**31), 2**31 - 1),
+            _clamp_int(vn * 100, -32768, 32767), _clamp_int(ve * 100, -32768, 32767),
+            _clamp_int(vd * 100, -32768, 32767), hdg,
+        )
+
+    def _frame_attitude(self, tel: Any) -> bytes:
+        return self._frame(_ENC_ATTITUDE, int(tel.t_s * 1000) & 0xFFFFFFFF, float(tel.roll_rad),
+                           float(tel.pitch_rad), pm.wrap_pi(float(tel.yaw_rad)), 0.0, 0.0,
+                           float(tel.yawspeed_radps))
+
+    def _frame_vfr_hud(self, tel: Any) -> bytes:
+        d = float(tel.pos_ned_m[2])
+        vd = float(tel.vel_ned_mps[2])
+        return self._frame(_ENC_VFR_HUD, float(tel.airspeed_mps), float(tel.groundspeed_mps),
+                           _clamp_int(float(tel.heading_deg), -(2**15), 2**15) % 360,
+                           _clamp_int(float(tel.throttle_pct), 0, 100), self.home.alt_m - d, -vd)
 
     def tick(self, t: float) -> None:
         self.step(t)

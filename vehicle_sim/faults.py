@@ -16,6 +16,7 @@ Mapping (Table 1/2 of the paper):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -23,7 +24,7 @@ from protocol import mavlink as pm
 from protocol.faults import NO_FAULT, ActuatorFault, FaultKind, Saturation, actuate, fault_rates
 from vehicle_sim.dynamics import ActuatorCommand
 
-__all__ = ["FAULT_PARAM_NAMES", "FaultConfig", "apply"]
+__all__ = ["FAULT_PARAM_NAMES", "FaultConfig", "apply", "apply_reference", "rates_scalar"]
 
 #: Parameters whose change rebuilds the fault configuration.
 FAULT_PARAM_NAMES: frozenset[str] = frozenset(
@@ -77,7 +78,39 @@ class FaultConfig:
         return self.fault.kind
 
 
+def rates_scalar(fault: ActuatorFault, t_s: float) -> tuple[float, float]:
+    """(mu_P, mu_beta) of :func:`protocol.faults.fault_rates` for one time, in plain floats."""
+    kind = fault.kind
+    if kind == FaultKind.NONE or t_s < fault.start_s:
+        return 0.0, 0.0
+    if kind == FaultKind.CONSTANT:
+        return float(fault.rates[0]), float(fault.rates[1])
+    if kind == FaultKind.FAILURE:
+        return 1.0, 1.0
+    phase = math.pi * (t_s - fault.phase_origin_s) / fault.half_period_s
+    s, c = math.sin(phase), math.cos(phase)
+    return float(fault.rates[0]) * s * s, float(fault.rates[1]) * c * c
+
+
 def apply(cfg: FaultConfig, cmd: ActuatorCommand, t_s: float) -> ActuatorCommand:
-    """The actuator output at ``t_s``: ``(1 - mu(t)) * sat(cmd)`` (protocol.faults.actuate)."""
+    """The actuator output at ``t_s``: ``(1 - mu(t)) * sat(cmd)`` (protocol.faults.actuate).
+
+    Evaluated in plain floats (this runs every physics step of every vehicle); the same chain as
+    :func:`protocol.faults.actuate`, which the tests check it against.
+    """
+    sat = cfg.saturation
+    if cfg.fault.kind == FaultKind.NONE and sat is None:
+        return cmd
+    p, b = float(cmd.thrust_n), float(cmd.beta_rad)
+    if sat is not None:
+        (p_lo, b_lo), (p_hi, b_hi) = sat.lo, sat.hi
+        p = p_lo if p < p_lo else p_hi if p > p_hi else p
+        b = b_lo if b < b_lo else b_hi if b > b_hi else b
+    mu_p, mu_b = rates_scalar(cfg.fault, t_s)
+    return ActuatorCommand((1.0 - mu_p) * p, (1.0 - mu_b) * b)
+
+
+def apply_reference(cfg: FaultConfig, cmd: ActuatorCommand, t_s: float) -> ActuatorCommand:
+    """:func:`apply` through the shared vectorized model (protocol.faults.actuate), for checks."""
     u = actuate(cfg.fault, cmd.as_array(), t_s, cfg.saturation)
     return ActuatorCommand(float(u[0]), float(u[1]))

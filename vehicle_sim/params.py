@@ -159,7 +159,8 @@ class ParamStore:
         return PARAM_SPECS[i].name
 
     def get(self, name: str) -> float:
-        return self._values[_lookup(name).name]
+        v = self._values.get(name)  # fast path: the canonical name (every call site in the simulator)
+        return v if v is not None else self._values[_lookup(name).name]
 
     def set(self, name: str, value: float) -> float:
         """Validate, store and return the stored value (int parameters rounded); ParamError if invalid."""

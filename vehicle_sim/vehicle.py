@@ -152,20 +152,28 @@ class SimVehicle:
         h = dt_s / n if n else 0.0
         t_start = t_s - dt_s
         ap = self.autopilot
+        af = self.airframe
         for k in range(n):
             tk = t_start + k * h
-            events += ap.check_failsafes(tk, self.state)
-            self._cmd = ap.command(tk, self.state)
-            self._applied = apply_faults(self._faults, self._cmd, tk)
-            self.state = dynamics.step(self.state, self._applied, h, self.airframe)
+            st = self.state
+            fs = ap.check_failsafes(tk, st)
+            if fs:
+                events += fs
+            cmd = self._cmd = ap.command(tk, st)
+            u = self._applied = apply_faults(self._faults, cmd, tk)
+            north, east, v, psi = dynamics.rk4_scalar(st.north_m, st.east_m, st.speed_mps, st.psi_v_rad,
+                                                      u.thrust_n, u.beta_rad, h, af)
+            self.state = PlaneState(north, east, st.alt_m, v, psi)
         self.t_s = t_s
-        events += ap.check_failsafes(t_s, self.state)
+        fs = ap.check_failsafes(t_s, self.state)
+        if fs:
+            events += fs
         return events
 
     def telemetry(self) -> Telemetry:
         st = self.state
         af = self.airframe
-        psi_dot = float(dynamics.derivatives(st, self._applied, af)[3])
+        psi_dot = dynamics.psi_rate_scalar(st.speed_mps, self._applied.thrust_n, self._applied.beta_rad, af)
         yaw_rate = -psi_dot
         v = st.speed_mps
         return Telemetry(
