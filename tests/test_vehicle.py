@@ -318,3 +318,21 @@ def test_initial_state_override() -> None:
     v = SimVehicle(1, initial=PlaneState(1.0, 2.0, 50.0, 20.0, 0.5))
     assert v.telemetry().pos_ned_m == (1.0, 2.0, -50.0)
     assert v.telemetry().heading_deg == pytest.approx(360.0 - math.degrees(0.5))
+
+
+def test_telemetry_snapshot_is_a_complete_frozen_telemetry() -> None:
+    import dataclasses
+
+    from vehicle_sim.vehicle import Telemetry
+
+    v = SimVehicle(3, initial=PlaneState(5.0, -7.0, 120.0, 30.0, 0.4))
+    v.step(0.01, 0.01)
+    tel = v.telemetry()
+    names = [f.name for f in dataclasses.fields(Telemetry)]
+    assert sorted(vars(tel)) == sorted(names)  # every field set, nothing else
+    assert tel == Telemetry(**{n: getattr(tel, n) for n in names})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tel.mode = 0  # type: ignore[misc]
+    st = v.state  # the PlaneState properties the snapshot inlines
+    assert tel.pos_ned_m == st.pos_ned_m and tel.vel_ned_mps == st.vel_ned_mps
+    assert tel.yaw_rad == st.yaw_ned_rad and tel.heading_deg == st.heading_deg

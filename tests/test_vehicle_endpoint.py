@@ -81,6 +81,38 @@ def test_fast_telemetry_frames_equal_the_generic_builder() -> None:
         assert got == link._build(mid, tel, tel.t_s).pack(link.tx), mid
 
 
+def _mids(datagram: bytes) -> list[int]:
+    return [m.get_msgId() for m in pm.make_codec(255, 190).parse_buffer(datagram) or []]
+
+
+@pytest.mark.parametrize("coalesce", [True, False])
+def test_stream_frames_coalesced_per_step_and_phased_per_vehicle(coalesce: bool) -> None:
+    from vehicle_sim.vehicle import SimVehicle
+
+    rates = {ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+             ml.MAVLINK_MSG_ID_ATTITUDE: 50.0, ml.MAVLINK_MSG_ID_VFR_HUD: 50.0}
+    sent: dict[int, list[tuple[int, bytes]]] = {1: [], 2: []}
+    links = [VehicleLink(SimVehicle(sid), home=pm.DEFAULT_HOME, stream_rates_hz=rates, coalesce=coalesce,
+                         send=lambda b, a, sid=sid: sent[sid].append((k, b)), outs=[(LOOPBACK, 9)])
+             for sid in (1, 2)]
+    for k in range(1, 101):  # one second at 100 Hz
+        for link in links:
+            link.tick(k * 0.01)
+    for sid, link in zip((1, 2), links, strict=True):
+        frames = [(k, mid) for k, d in sent[sid] for mid in _mids(d)]
+        # HEARTBEAT at once, then at 1 Hz on the vehicle's phase (vehicle 2: one step earlier)
+        hb_steps = [k for k, mid in frames if mid == ml.MAVLINK_MSG_ID_HEARTBEAT]
+        assert hb_steps == ([1] if sid == 1 else [1, 100])
+        pos_steps = [k for k, mid in frames if mid == ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
+        assert len(pos_steps) == 50 and {k % 2 for k in pos_steps} == {(sid - 1) % 2 ^ 1}  # own phase
+        assert link.stats.tx_messages == len(frames) == 150 + len(hb_steps)
+        if coalesce:  # the three 50 Hz frames of a step share one datagram
+            assert len(sent[sid]) == len({k for k, _ in frames})  # one datagram per step
+            assert all(len(_mids(d)) >= 3 for k, d in sent[sid] if k in pos_steps)
+        else:
+            assert all(len(_mids(d)) == 1 for _, d in sent[sid])
+
+
 def test_deadline_scheduler_counts_late_steps_without_drift() -> None:
     now = [100.0]
     s = DeadlineScheduler(0.01, clock=lambda: now[0])

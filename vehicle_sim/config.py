@@ -139,6 +139,8 @@ class TelemetryRates(BaseModel):
     position_target_hz: float = Field(10.0, ge=0.0, le=1000.0)
     named_value_hz: float = Field(0.0, ge=0.0, le=1000.0, description="NAMED_VALUE_FLOAT THRUST/BETA...")
     param_burst: int = Field(5, ge=1, le=100, description="PARAM_VALUEs sent per physics step on a list")
+    coalesce: bool = Field(True, description="the stream frames due at one physics step go to a destination "
+                           "in one datagram (as ArduPilot's UDP links do); false: one frame per datagram")
 
 
 class VehicleOverride(BaseModel):

@@ -20,6 +20,14 @@ streams to every configured ``out`` plus every peer heard within ``peer_timeout_
 are kept per peer ("channel"), as ArduPilot keeps them per serial channel: a MAVProxy asking for
 4 Hz with REQUEST_DATA_STREAM does not slow the 50 Hz position stream another GCS relies on.
 
+Telemetry cost (the fleet's hot path, see ``tests/bench_vehicle.py``): each due message is encoded
+once per step and the same bytes go to every destination; the high-rate streams are packed by
+:class:`protocol.mavlink.FrameEncoder` (byte-identical to pymavlink's ``msg.pack``, no message
+objects); the frames due at one step for one destination share one datagram (``telemetry.coalesce``,
+on by default, as ArduPilot's UDP links pack frames; receivers parse every frame of a datagram);
+new streams are phased per vehicle (:meth:`VehicleLink._stream_phase`) so a fleet's load is even
+over the 100 Hz steps; a vehicle with nothing due at a step skips the schedule in O(1).
+
 Link cut (``SIM_LINK_CUT = 1``): every datagram in and every frame out is dropped (and counted),
 including the PARAM_SET that would restore it -- a real cut link cannot be un-cut over itself.
 Restoration is out of band: a ``[[faults]]`` entry with ``restore_at_s`` in the fleet file, the
@@ -32,6 +40,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import hashlib
 import json
 import logging
@@ -148,8 +157,11 @@ _MANUAL_LIKE = {pm.PlaneMode.MANUAL, pm.PlaneMode.TRAINING, pm.PlaneMode.ACRO}
 
 _INT32_MAX = 2**31 - 1
 
-#: Streams at this interval or shorter start with a per-vehicle phase (VehicleLink._stream_phase).
-_PHASED_MAX_INTERVAL_S = 0.1
+#: Largest coalesced telemetry datagram (bytes): below a 1500-byte MTU with IP/UDP headers.
+_DATAGRAM_MAX = 1400
+
+#: New streams are phased per vehicle over at most this many physics steps (VehicleLink._stream_phase).
+_PHASE_SPREAD_STEPS = 10
 
 #: Byte-identical fast encoders of the high-rate streams (see protocol.mavlink.FrameEncoder).
 _ENC_HEARTBEAT = pm.FrameEncoder(ml.MAVLink_heartbeat_message)
@@ -193,9 +205,10 @@ def base_mode_for(mode: int, armed: bool) -> int:
 
 
 def _clamp_int(v: float, lo: int, hi: int) -> int:
-    if not math.isfinite(v):
+    if v - v != 0.0:  # inf or nan
         return 0
-    return max(lo, min(hi, round(v)))
+    r = round(v)
+    return lo if r < lo else hi if r > hi else r
 
 
 def _name(raw: Any) -> str:
@@ -304,6 +317,11 @@ class DeadlineScheduler:
         self.late = 0
         self.skipped = 0
         self.max_lag = 0.0
+
+    def restart(self) -> None:
+        """Start the grid now (before any step): set-up time is not counted against step 1."""
+        if self.steps == 0:
+            self.t0 = self.clock()
 
     @property
     def sim_time_s(self) -> float:
@@ -416,6 +434,7 @@ class VehicleLink:
         wall_clock: Callable[[], float] = time.time,
         link_id: int = 0,
         can_send: Callable[[], bool] | None = None,
+        coalesce: bool = True,
     ) -> None:
         self.vehicle = vehicle
         self.sysid: int = int(vehicle.sysid)
@@ -424,6 +443,7 @@ class VehicleLink:
         self.stats = EndpointStats()
         self._send_raw = send
         self._can_send = can_send
+        self.coalesce = coalesce
         self.wall_clock = wall_clock
         self.fleet_id = fleet_id
         self.uid, self.uid2 = vehicle_uid(fleet_id, self.sysid)
@@ -488,11 +508,17 @@ class VehicleLink:
         self.tx.seq = (self.tx.seq + 1) % 256
         return buf
 
-    def _deliver(self, buf: bytes, addrs: Iterable[Addr]) -> None:
-        """Send the same encoded frame to every address (backpressure checked once per frame)."""
+    def set_sender(self, send: SendFn, can_send: Callable[[], bool] | None = None) -> None:
+        """(Re)wire the output (the fleet hands over its transport's ``sendto`` once it is bound)."""
+        self._send_raw = send
+        self._can_send = can_send
+
+    def _deliver(self, buf: bytes, addrs: Iterable[Addr], frames: int = 1) -> None:
+        """Send the same datagram (``frames`` encoded frames) to every address; backpressure is
+        checked once per datagram. ``tx_messages`` counts frames, ``tx_bytes`` bytes."""
         st = self.stats
         if self._can_send is not None and not self._can_send():
-            st.tx_dropped_backpressure += len(list(addrs))
+            st.tx_dropped_backpressure += frames * len(list(addrs))
             return
         send = self._send_raw
         n = 0
@@ -500,10 +526,10 @@ class VehicleLink:
             try:
                 send(buf, addr)
             except OSError:
-                st.tx_errors += 1
+                st.tx_errors += frames
                 continue
             n += 1
-        st.tx_messages += n
+        st.tx_messages += n * frames
         st.tx_bytes += n * len(buf)
 
     def send_to(self, msg: Any, addrs: Iterable[Addr]) -> None:
@@ -1062,12 +1088,14 @@ class VehicleLink:
             self.broadcast(ml.MAVLink_statustext_message(int(ev.severity), text))
 
     def _stream_phase(self, iv: float) -> float:
-        """Start offset of a new high-rate stream (10 Hz and faster): the vehicles of a fleet are
-        spread over the physics steps of one interval, so the fleet's telemetry load is even over
-        the steps instead of a burst every other step. Slower streams (HEARTBEAT...) start at once."""
-        if not iv <= _PHASED_MAX_INTERVAL_S:
-            return 0.0
-        steps = int(iv / self.dt + 1e-6)
+        """Per-vehicle offset of a new stream's deadlines (< 10 physics steps; HEARTBEAT's first
+        frame still goes out at once, so a vehicle is detected without delay).
+
+        The vehicles of a fleet are spread over up to ``_PHASE_SPREAD_STEPS`` physics steps of the
+        stream's interval, so the fleet's telemetry load is even over the steps: no burst of N
+        position frames every other step, nor of N HEARTBEAT/SYS_STATUS frames once a second.
+        """
+        steps = min(int(iv / self.dt + 1e-6), _PHASE_SPREAD_STEPS) if math.isfinite(iv) else 0
         return ((self.sysid - 1) % steps) * self.dt if steps > 1 else 0.0
 
     def send_telemetry(self, t: float) -> None:
@@ -1084,6 +1112,7 @@ class VehicleLink:
     def _send_due_streams(self, t: float, eps: float) -> None:
         refresh_outgoing_timestamp(self.tx, self.wall_clock())
         tel = None
+        out: dict[Addr, list[bytes]] | None = {} if self.coalesce else None
         inf = math.inf
         next_due = inf
         channels = self.channels.values()
@@ -1096,8 +1125,9 @@ class VehicleLink:
                     continue
                 due = ch.due
                 nd = due.get(mid)
-                if nd is None:
-                    nd = due[mid] = t + self._stream_phase(iv)
+                if nd is None:  # a new stream: HEARTBEAT at once, then all on this vehicle's phase
+                    phase = self._stream_phase(iv)
+                    nd = due[mid] = t - phase if mid == MSG_HEARTBEAT else t + phase
                 if t + eps >= nd:
                     due_addrs.append(ch.addr)
                     nd += iv
@@ -1115,14 +1145,37 @@ class VehicleLink:
                 tel = self.vehicle.telemetry()
             fast = self._fast.get(mid)
             if fast is not None:
-                self._deliver(fast(tel), due_addrs)
+                bufs = [fast(tel)]
+            else:
+                built = self._build(mid, tel, t)
+                if built is None:
+                    continue
+                bufs = [self._encode(m) for m in (built if isinstance(built, list) else [built])]
+            if out is None:
+                for buf in bufs:
+                    self._deliver(buf, due_addrs)
                 continue
-            built = self._build(mid, tel, t)
-            if built is None:
-                continue
-            for m in built if isinstance(built, list) else [built]:
-                self._deliver(self._encode(m), due_addrs)
+            for addr in due_addrs:
+                pend = out.get(addr)
+                if pend is None:
+                    out[addr] = list(bufs)
+                else:
+                    pend += bufs
         self._next_due = next_due
+        if out:
+            for addr, bufs in out.items():
+                self._deliver_coalesced(bufs, addr)
+
+    def _deliver_coalesced(self, bufs: list[bytes], addr: Addr) -> None:
+        """The frames in as few datagrams as fit ``_DATAGRAM_MAX`` bytes (frames never split)."""
+        start, size = 0, 0
+        for i, b in enumerate(bufs):
+            if size and size + len(b) > _DATAGRAM_MAX:
+                self._deliver(b"".join(bufs[start:i]), (addr,), i - start)
+                start, size = i, 0
+            size += len(b)
+        rest = bufs[start:]
+        self._deliver(rest[0] if len(rest) == 1 else b"".join(rest), (addr,), len(rest))
 
     # fast frames (FrameEncoder: the bytes of _build(...) + _encode, without message objects) ----
 
@@ -1144,12 +1197,12 @@ class VehicleLink:
                            float(n), float(e), float(d), float(vn), float(ve), float(vd))
 
     def _frame_global_position(self, tel: Any) -> bytes:
-        n, e, d = (float(v) for v in tel.pos_ned_m)
-        vn, ve, vd = (float(v) for v in tel.vel_ned_mps)
-        lat, lon, alt = pm.ned_to_global(self.home, n, e, d)
+        n, e, d = tel.pos_ned_m
+        vn, ve, vd = tel.vel_ned_mps
+        lat, lon, alt = pm.ned_to_global(self.home, float(n), float(e), float(d))
         hdg = _clamp_int(float(tel.heading_deg) * 100.0, -(2**31), 2**31) % 36000
         return self._frame(
-            _ENC_GLOBAL_POSITION_INT, int(tel.t_s * 1000) & 0xFFFFFFFF, pm.deg_to_e7(lat), pm.deg_to_e7(lon),
+            _ENC_GLOBAL_POSITION_INT, int(tel.t_s * 1000) & 0xFFFFFFFF, round(lat * 1e7), round(lon * 1e7),
             _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1), _clamp_int(-d * 1000.0, -(2**31), 2**31 - 1),
             _clamp_int(vn * 100, -32768, 32767), _clamp_int(ve * 100, -32768, 32767),
             _clamp_int(vd * 100, -32768, 32767), hdg,
@@ -1216,6 +1269,20 @@ class _VehicleProtocol(asyncio.DatagramProtocol):
 def _protocol_factory(queue: asyncio.Queue[tuple[bytes, Addr]],
                       stats: EndpointStats) -> Callable[[], _VehicleProtocol]:
     return lambda: _VehicleProtocol(queue, stats)
+
+
+def _not_bound(data: bytes, addr: Addr) -> None:
+    raise OSError("vehicle socket not bound yet")
+
+
+def _room_checker(transport: asyncio.DatagramTransport, limit: int) -> Callable[[], bool]:
+    """True while the transport's write buffer (datagrams the kernel refused) is below ``limit``."""
+    size: Callable[[], int] = getattr(transport, "get_write_buffer_size", lambda: 0)
+
+    def _can_send() -> bool:
+        return size() < limit
+
+    return _can_send
 
 
 class ControlProtocol(asyncio.DatagramProtocol):
@@ -1409,25 +1476,17 @@ class Fleet:
         outs = cfg.out_addresses()
         queues: list[asyncio.Queue[tuple[bytes, Addr]]] = []
         transports: list[asyncio.BaseTransport] = []
+        frozen = False
         try:
             for i, vehicle in enumerate(self.vehicles, start=1):
                 port = cfg.base_port + i - 1 if cfg.base_port else 0
                 q: asyncio.Queue[tuple[bytes, Addr]] = asyncio.Queue(self.RX_QUEUE)
-                holder: dict[str, asyncio.DatagramTransport] = {}
-
-                def _send(data: bytes, addr: Addr, _h: dict[str, asyncio.DatagramTransport] = holder) -> None:
-                    _h["t"].sendto(data, addr)
-
-                def _can_send(_h: dict[str, asyncio.DatagramTransport] = holder) -> bool:
-                    size: int = getattr(_h["t"], "get_write_buffer_size", lambda: 0)()
-                    return size < self.TX_BUFFER_LIMIT
-
                 link = VehicleLink(
-                    vehicle, home=self.home, stream_rates_hz=self.stream_rates(), send=_send, outs=outs,
+                    vehicle, home=self.home, stream_rates_hz=self.stream_rates(), send=_not_bound, outs=outs,
                     fleet_id=cfg.fleet_id, physics_dt_s=self.dt, signing_key=self.signing_key,
                     signing_strict=cfg.signing_strict, param_burst=cfg.telemetry.param_burst,
                     peer_timeout_s=cfg.peer_timeout_s, max_peers=cfg.max_peers, wall_clock=self.wall_clock,
-                    link_id=i & 0xFF, can_send=_can_send,
+                    link_id=i & 0xFF, coalesce=cfg.telemetry.coalesce,
                 )
                 try:
                     transport, _ = await loop.create_datagram_endpoint(
@@ -1440,7 +1499,8 @@ class Fleet:
                 if sock is not None:  # room for bursts (capped by net.core.rmem_max)
                     with contextlib.suppress(OSError):
                         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-                holder["t"] = transport
+                link.set_sender(transport.sendto, _room_checker(transport, self.TX_BUFFER_LIMIT))
+                self._transports[link.sysid] = transport
                 self.links.append(link)
                 queues.append(q)
                 self.ports.append(transport.get_extra_info("sockname")[1])
@@ -1452,19 +1512,28 @@ class Fleet:
                     raise FleetError(f"control port 127.0.0.1:{cfg.control_port}: {exc.strerror}") from exc
                 transports.append(ctl)
                 self.control_port = ctl.get_extra_info("sockname")[1]
+            # The start-up objects (codec classes, vehicles, sockets) live as long as the fleet: moved
+            # out of the collector's view, a full collection no longer walks them mid-run (a
+            # multi-millisecond pause = late steps at 100 Hz). Undone in ``finally``.
+            gc.collect()
+            gc.freeze()
+            frozen = True
             self.sched = DeadlineScheduler(self.dt, self.clock)
             self._t0 = self.sched.t0
             if on_ready is not None:
                 on_ready(self)
             try:
                 async with asyncio.TaskGroup() as tg:
-                    tg.create_task(self._physics_loop(self.sched), name="physics")
                     for link, q in zip(self.links, queues, strict=True):
                         tg.create_task(self._rx_loop(link, q), name=f"rx-{link.sysid}")
                     tg.create_task(self._stop_waiter(), name="stop")
+                    # last: the receive tasks have reached their first await when it starts
+                    tg.create_task(self._physics_loop(self.sched), name="physics")
             except* _Shutdown:
                 pass
         finally:
+            if frozen:
+                gc.unfreeze()
             for tr in transports:
                 tr.close()
             stats = self.collect_stats()
@@ -1493,6 +1562,8 @@ class Fleet:
                 link.handle_datagram(data, addr, self.now())
 
     async def _physics_loop(self, sched: DeadlineScheduler) -> None:
+        sched.restart()
+        self._t0 = sched.t0
         while True:
             delay = sched.delay()
             if delay > 0:

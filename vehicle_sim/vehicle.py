@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any
 
 from protocol import mavlink as pm
 from protocol.mavlink import SUPPORTED_MODES, PlaneMode
@@ -78,6 +79,19 @@ class Telemetry:
     failsafe: str | None
     alt_m: float = 0.0
     stalled: bool = False
+
+
+_TELEMETRY_FIELDS = frozenset(f.name for f in fields(Telemetry))
+_new_object = object.__new__
+
+
+def _make_telemetry(values: dict[str, Any]) -> Telemetry:
+    """A Telemetry from every field's value, without the frozen ``__init__`` (22 ``object.__setattr__``
+    calls, most of the cost of a snapshot taken 50 times a second per vehicle); same object,
+    still frozen. ``values`` must name every field (tests check :meth:`SimVehicle.telemetry`)."""
+    obj: Telemetry = _new_object(Telemetry)
+    obj.__dict__.update(values)
+    return obj
 
 
 class SimVehicle:
@@ -171,35 +185,41 @@ class SimVehicle:
         return events
 
     def telemetry(self) -> Telemetry:
+        """A snapshot of the current state (the formulas of PlaneState's properties, inlined)."""
         st = self.state
         af = self.airframe
-        psi_dot = dynamics.psi_rate_scalar(st.speed_mps, self._applied.thrust_n, self._applied.beta_rad, af)
-        yaw_rate = -psi_dot
+        u = self._applied
+        ap = self.autopilot
         v = st.speed_mps
-        return Telemetry(
-            t_s=self.t_s,
-            pos_ned_m=st.pos_ned_m,
-            vel_ned_mps=st.vel_ned_mps,
-            roll_rad=math.atan(v * yaw_rate / GRAVITY_MPS2),
-            pitch_rad=0.0,
-            yaw_rad=st.yaw_ned_rad,
-            yawspeed_radps=yaw_rate,
-            airspeed_mps=v,
-            groundspeed_mps=v,
-            heading_deg=st.heading_deg,
-            throttle_pct=min(100.0, max(0.0, 100.0 * self._applied.thrust_n / af.thrust_max_n)),
-            thrust_n=self._applied.thrust_n,
-            beta_rad=self._applied.beta_rad,
-            thrust_cmd_n=self._cmd.thrust_n,
-            beta_cmd_rad=self._cmd.beta_rad,
-            mode=self.mode,
-            armed=self.armed,
-            setpoint=self.autopilot.setpoint if self.mode == PlaneMode.GUIDED else None,
-            link_cut=self.link_cut,
-            failsafe="gcs" if self.autopilot.gcs_failsafe else None,
-            alt_m=st.alt_m,
-            stalled=v < af.stall_speed_mps,
-        )
+        psi = st.psi_v_rad
+        yaw_rate = -dynamics.psi_rate_scalar(v, u.thrust_n, u.beta_rad, af)
+        yaw = (-psi + math.pi) % (2.0 * math.pi) - math.pi  # PlaneState.yaw_ned_rad
+        mode = ap.mode
+        throttle = 100.0 * u.thrust_n / af.thrust_max_n
+        return _make_telemetry({
+            "t_s": self.t_s,
+            "pos_ned_m": (st.north_m, st.east_m, -st.alt_m),
+            "vel_ned_mps": (v * math.cos(psi), -v * math.sin(psi), 0.0),
+            "roll_rad": math.atan(v * yaw_rate / GRAVITY_MPS2),
+            "pitch_rad": 0.0,
+            "yaw_rad": yaw,
+            "yawspeed_radps": yaw_rate,
+            "airspeed_mps": v,
+            "groundspeed_mps": v,
+            "heading_deg": math.degrees(yaw) % 360.0,
+            "throttle_pct": 100.0 if throttle > 100.0 else 0.0 if throttle < 0.0 else throttle,
+            "thrust_n": u.thrust_n,
+            "beta_rad": u.beta_rad,
+            "thrust_cmd_n": self._cmd.thrust_n,
+            "beta_cmd_rad": self._cmd.beta_rad,
+            "mode": mode,
+            "armed": ap.armed,
+            "setpoint": ap.setpoint if mode == PlaneMode.GUIDED else None,
+            "link_cut": self._faults.link_cut,
+            "failsafe": "gcs" if ap.gcs_failsafe else None,
+            "alt_m": st.alt_m,
+            "stalled": v < af.stall_speed_mps,
+        })
 
     # ------------------------------------------------------------------------------- commands
 
