@@ -747,3 +747,202 @@ def test_handler_exception_and_unknown_types_survive(fleet_factory: Any, client_
     st = fleet.fleet.link(1).stats
     assert st.handler_errors == 3 and st.rx_unhandled == 3
     assert sum("GPS_INPUT" in r.getMessage() for r in caplog.records) <= 1
+
+
+# ------------------------------------------------------------------- routing (merged port)
+
+
+class _AddrClient(MavClient):
+    """A MavClient that also records the source address of each datagram (``msg.src_addr``)."""
+
+    def _recv_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            now = time.monotonic()
+            msgs = [m for m in self.rx.parse_buffer(data) or []
+                    if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
+            self.rx.buf = bytearray()
+            self.rx.buf_index = 0
+            with self.cond:
+                for m in msgs:
+                    m.src_addr = addr
+                    self.log.append((now, m))
+                self.cond.notify_all()
+
+
+@pytest.fixture
+def merged_gcs() -> Any:
+    """A GCS on the fleet's merged port: bound first, its port becomes the fleet's ``out``."""
+    c = _AddrClient(0)
+    yield c
+    c.close()
+
+
+def _hb_mode(c: MavClient, sysid: int, since: float) -> int:
+    return int(c.wait_for(_hb_from(sysid), timeout=3, since=since)[1].custom_mode)
+
+
+def test_merged_port_routes_targeted_messages_to_their_vehicle(fleet_factory: Any, merged_gcs: Any) -> None:
+    gcs = merged_gcs
+    fleet = fleet_factory(count=3, outs=[f"{LOOPBACK}:{gcs.port}"])
+    ports = fleet.ports
+    for sid in (1, 2, 3):
+        gcs.wait_for(_hb_from(sid), timeout=3)
+    v1 = (LOOPBACK, ports[0])
+    # SET_MODE for vehicle 2 sent to vehicle 1's socket (the one a udpin GCS heard last)
+    t0 = time.monotonic()
+    gcs.send(ml.MAVLink_set_mode_message(2, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER), v1)
+    _, ack = gcs.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == ml.MAVLINK_MSG_ID_SET_MODE,
+                          timeout=3, since=t0)
+    assert ack.get_srcSystem() == 2 and ack.result == ml.MAV_RESULT_ACCEPTED
+    assert ack.src_addr == (LOOPBACK, ports[1])  # the reply leaves from the target vehicle's socket
+    assert (ack.target_system, ack.target_component) == (255, 190)
+    t1 = time.monotonic()
+    assert _hb_mode(gcs, 2, t1) == LOITER and _hb_mode(gcs, 1, t1) == GUIDED
+    # COMMAND_LONG DO_SET_MODE for vehicle 3, again on vehicle 1's socket
+    t0 = time.monotonic()
+    gcs.send(ml.MAVLink_command_long_message(3, 1, ml.MAV_CMD_DO_SET_MODE, 0,
+                                             ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, RTL, 0, 0, 0, 0, 0), v1)
+    _, ack = gcs.wait_for(ack_for(ml.MAV_CMD_DO_SET_MODE), timeout=3, since=t0)
+    assert ack.get_srcSystem() == 3 and ack.src_addr == (LOOPBACK, ports[2])
+    assert _hb_mode(gcs, 3, time.monotonic()) == RTL
+    # a target that is not in the fleet stays "wrong target" on the receiving vehicle
+    gcs.send(ml.MAVLink_set_mode_message(9, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER), v1)
+    stats = fleet.call(fleet.fleet.collect_stats)
+    deadline = time.monotonic() + 2
+    while stats.vehicles[1].rx_wrong_target < 1:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    s1, s2, s3 = (stats.vehicles[i] for i in (1, 2, 3))
+    assert s1.rx_routed_out == 2 and s2.rx_routed_in == 1 and s3.rx_routed_in == 1
+    assert stats.routed_messages == 2 and s1.rx_wrong_target == 1
+    # the merged-port GCS is an ``out`` of every vehicle already: no second channel, no doubled stream
+    for sid in (2, 3):
+        chans = fleet.call(lambda s=sid: [(c.addr, c.is_out) for c in fleet.fleet.link(s).channels.values()])
+        assert chans == [((LOOPBACK, gcs.port), True)]
+
+
+def test_merged_port_gcs_heartbeats_feed_every_vehicles_failsafe(fleet_factory: Any, merged_gcs: Any) -> None:
+    gcs = merged_gcs
+    fleet = fleet_factory(count=3, outs=[f"{LOOPBACK}:{gcs.port}"],
+                          params={"FS_GCS_ENABL": 1, "FS_LONG_TIMEOUT": 1.0, "FS_LONG_ACTN": 1})
+    v1 = (LOOPBACK, fleet.ports[0])
+    t_start = time.monotonic()
+    t_last = t_start
+    while time.monotonic() - t_start < 2.5:  # 2.5 x FS_LONG_TIMEOUT, every heartbeat on vehicle 1's socket
+        gcs.send(ml.MAVLink_heartbeat_message(ml.MAV_TYPE_GCS, ml.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3), v1)
+        t_last = time.monotonic()
+        time.sleep(0.1)
+    hbs = gcs.messages("HEARTBEAT", since=t_start)
+    for sid in (1, 2, 3):
+        modes = {m.custom_mode for _, m in hbs if m.get_srcSystem() == sid}
+        assert modes == {GUIDED}, (sid, modes)  # nobody's FS_GCS fired while heartbeats flowed
+    assert not [m for _, m in gcs.messages("STATUSTEXT") if "Failsafe" in m.text]
+    # ... and every vehicle had heard the GCS: silence now puts each of them into RTL
+    for sid in (1, 2, 3):
+        t_rtl, _ = gcs.wait_for(_hb_from(sid, RTL), timeout=4, since=t_last)
+        assert t_rtl - t_last > 0.9
+    stats = fleet.call(fleet.fleet.collect_stats)
+    assert stats.vehicles[2].rx_routed_in >= 20 and stats.vehicles[3].rx_routed_in >= 20
+    assert stats.vehicles[1].rx_routed_out == stats.vehicles[2].rx_routed_in + stats.vehicles[3].rx_routed_in
+
+
+def test_routing_applies_the_target_vehicles_link_cut_and_signing(fleet_factory: Any,
+                                                                  merged_gcs: Any) -> None:
+    key = os.urandom(32)
+    gcs = merged_gcs
+    fleet = fleet_factory(count=3, outs=[f"{LOOPBACK}:{gcs.port}"], signing_key=key)
+    v1 = (LOOPBACK, fleet.ports[0])
+    gcs.wait_for(_hb_from(2), timeout=3)
+    # unsigned SET_MODE for vehicle 2 through vehicle 1's socket: vehicle 2's signing policy refuses it
+    gcs.send(ml.MAVLink_set_mode_message(2, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER), v1)
+    signer = pm.make_codec(255, 190, signing_key=key)
+    frame = ml.MAVLink_set_mode_message(3, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER).pack(signer)
+    fleet.call(lambda: fleet.fleet.link(3).set_param_local(pm.SIM_LINK_CUT, 1.0, fleet.fleet.now()))
+    gcs.send_raw(frame, v1)  # signed, but vehicle 3's link is cut
+    deadline = time.monotonic() + 2
+    while True:
+        st = fleet.call(fleet.fleet.collect_stats)
+        if st.vehicles[2].rx_unsigned_rejected and st.vehicles[3].rx_dropped_link_cut:
+            break
+        assert time.monotonic() < deadline, st.summary()
+        time.sleep(0.02)
+    assert [v.mode for v in fleet.fleet.vehicles] == [GUIDED, GUIDED, GUIDED]
+    assert st.vehicles[1].rx_unsigned_rejected == 0  # not vehicle 1's business
+    t0 = time.monotonic()
+    signed = ml.MAVLink_set_mode_message(2, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER).pack(signer)
+    gcs.send_raw(signed, v1)
+    _, ack = gcs.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.get_srcSystem() == 2,
+                          timeout=3, since=t0)
+    assert ack.result == ml.MAV_RESULT_ACCEPTED
+
+
+def test_broadcasts_from_a_per_vehicle_client_are_not_fanned_out(fleet_factory: Any, client_factory: Any,
+                                                                 merged_gcs: Any) -> None:
+    fleet = fleet_factory(count=2, outs=[f"{LOOPBACK}:{merged_gcs.port}"])
+    c = client_factory(fleet.ports[0])  # a tool on vehicle 1's own port
+    c.heartbeat()
+    c.wait_for(_hb_from(1), timeout=3)
+    # targeted at vehicle 2 from that client: routed (the client asked for vehicle 2 by sysid)
+    cmd = ml.MAVLink_command_long_message(2, 1, ml.MAV_CMD_DO_SET_MODE, 0,
+                                          ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER, 0, 0, 0, 0, 0)
+    ack = c.request(cmd, lambda m: m.get_type() == "COMMAND_ACK" and m.get_srcSystem() == 2)
+    assert ack.result == ml.MAV_RESULT_ACCEPTED
+    st = fleet.call(fleet.fleet.collect_stats)
+    assert st.vehicles[2].rx_routed_in == 1  # the HEARTBEAT stayed with vehicle 1
+    assert len(fleet.call(lambda: list(fleet.fleet.link(1).channels))) == 2  # merged out + the client
+
+
+def test_mavutil_udpin_on_the_merged_port_commands_vehicle_2(fleet_factory: Any) -> None:
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:0", source_system=255, source_component=190)
+    try:
+        merged = conn.port.getsockname()[1]
+        fleet = fleet_factory(count=2, outs=[f"{LOOPBACK}:{merged}"])
+        v1 = (LOOPBACK, fleet.ports[0])
+        deadline = time.monotonic() + 10
+        seen: set[int] = set()
+        while seen != {1, 2} or not conn.mavlink20():
+            assert time.monotonic() < deadline, seen
+            hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+            if hb is not None:
+                seen.add(hb.get_srcSystem())
+
+        def from_v1_socket() -> None:  # as if the last packet had come from vehicle 1's socket
+            conn.last_address = v1
+
+        def wait_ack(command: int) -> Any:
+            end = time.monotonic() + 5
+            while time.monotonic() < end:
+                m = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+                if m is not None and m.get_srcSystem() == 2 and m.command == command:
+                    return m
+            raise AssertionError(f"no COMMAND_ACK {command} from vehicle 2")
+
+        def wait_mode(mode: int) -> None:
+            end = time.monotonic() + 5
+            while time.monotonic() < end:
+                m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+                if m is not None and m.get_srcSystem() == 2 and m.custom_mode == mode:
+                    return
+            raise AssertionError(f"vehicle 2 never reported mode {mode}")
+
+        from_v1_socket()
+        conn.mav.set_mode_send(2, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER)
+        assert wait_ack(ml.MAVLINK_MSG_ID_SET_MODE).result == ml.MAV_RESULT_ACCEPTED
+        wait_mode(LOITER)
+        from_v1_socket()
+        conn.mav.command_long_send(2, 1, ml.MAV_CMD_DO_SET_MODE, 0, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                   RTL, 0, 0, 0, 0, 0)
+        assert wait_ack(ml.MAV_CMD_DO_SET_MODE).result == ml.MAV_RESULT_ACCEPTED
+        wait_mode(RTL)
+        assert fleet.fleet.vehicles[0].mode == GUIDED  # vehicle 1 only passed the messages on
+        assert fleet.call(fleet.fleet.collect_stats).vehicles[2].rx_routed_in >= 2
+    finally:
+        conn.close()

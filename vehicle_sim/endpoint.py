@@ -19,6 +19,8 @@ Peers and streams. A vehicle answers whoever sends to it (replies go to the send
 streams to every configured ``out`` plus every peer heard within ``peer_timeout_s``. Stream rates
 are kept per peer ("channel"), as ArduPilot keeps them per serial channel: a MAVProxy asking for
 4 Hz with REQUEST_DATA_STREAM does not slow the 50 Hz position stream another GCS relies on.
+In a fleet, messages for another vehicle (``target_system``) and broadcasts from the merged port are
+routed between the vehicles' sockets like mavlink-router does (see :class:`Fleet`, "Routing").
 
 Telemetry cost (the fleet's hot path, see ``tests/bench_vehicle.py``): each due message is encoded
 once per step and the same bytes go to every destination; the high-rate streams are packed by
@@ -50,7 +52,7 @@ import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2 as ml
@@ -234,6 +236,8 @@ class EndpointStats:
     rx_mavlink1: int = 0
     rx_unknown_msgid: int = 0
     rx_wrong_target: int = 0
+    rx_routed_in: int = 0  # messages for this vehicle that arrived on another fleet vehicle's socket
+    rx_routed_out: int = 0  # messages on this socket handed to other fleet vehicles (one per copy)
     rx_unsigned_rejected: int = 0
     rx_bad_signature: int = 0
     rx_replay: int = 0
@@ -268,17 +272,29 @@ class EndpointStats:
                 f" errors={self.handler_errors + self.step_errors}")
 
 
+class Router(Protocol):
+    """What a :class:`VehicleLink` asks the fleet about messages that are not only for itself."""
+
+    def route_targeted(self, src: VehicleLink, msg: Any, addr: Addr, t: float, target: int) -> bool: ...
+
+    def fans_out(self, addr: Addr) -> bool: ...
+
+    def route_broadcast(self, src: VehicleLink, msg: Any, addr: Addr, t: float) -> None: ...
+
+
 @dataclass
 class FleetStats:
     steps: int = 0
     late_steps: int = 0
     skipped_steps: int = 0
     max_lag_s: float = 0.0
+    routed_messages: int = 0  # messages delivered to a vehicle from another vehicle's socket
     vehicles: dict[int, EndpointStats] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "steps": self.steps,
+            "routed_messages": self.routed_messages,
             "late_steps": self.late_steps,
             "skipped_steps": self.skipped_steps,
             "max_lag_s": round(self.max_lag_s, 6),
@@ -287,7 +303,7 @@ class FleetStats:
 
     def summary(self) -> str:
         parts = [f"steps={self.steps} late={self.late_steps} skipped={self.skipped_steps}"
-                 f" max_lag={self.max_lag_s * 1e3:.1f}ms"]
+                 f" max_lag={self.max_lag_s * 1e3:.1f}ms routed={self.routed_messages}"]
         parts += [f"v{k}: {v.summary()}" for k, v in sorted(self.vehicles.items())]
         return " | ".join(parts)
 
@@ -444,6 +460,8 @@ class VehicleLink:
         self._send_raw = send
         self._can_send = can_send
         self.coalesce = coalesce
+        #: The fleet's router (None: a stand-alone link, messages for others are "wrong target").
+        self.router: Router | None = None
         self.wall_clock = wall_clock
         self.fleet_id = fleet_id
         self.uid, self.uid2 = vehicle_uid(fleet_id, self.sysid)
@@ -574,7 +592,9 @@ class VehicleLink:
         rx.have_prefix_error = False
 
     def handle_datagram(self, data: bytes, addr: Addr, t: float) -> None:
-        """Parse one UDP datagram (frames never span datagrams) and dispatch its messages."""
+        """Parse one UDP datagram that arrived on this vehicle's socket (frames never span
+        datagrams) and dispatch its messages; with a :attr:`router` (the fleet), messages for other
+        fleet vehicles are handed to them (see :class:`Fleet`, "Routing")."""
         st = self.stats
         st.rx_datagrams += 1
         st.rx_bytes += len(data)
@@ -588,21 +608,44 @@ class VehicleLink:
             st.rx_bad_data += 1
         self._reset_parser()
         valid = 0
-        ch: Channel | None = None
+        router = self.router
         for msg in msgs:
-            if not self._accept(msg):
+            if not self._check_frame(msg):
                 if self._is_valid_v1(msg):
                     # A real MAVLink 1 speaker (valid CRC): its frames are ignored, but its address is
                     # remembered so it receives our MAVLink 2 stream and can switch (mavutil does).
                     self._channel_for(addr, t)
                 continue
-            valid += 1
-            if ch is None:
-                ch = self._channel_for(addr, t)
-            ch.src_sysid, ch.src_compid = msg.get_srcSystem(), msg.get_srcComponent()
-            self._dispatch(msg, ch, t)
+            if router is not None:
+                ts = getattr(msg, "target_system", None)
+                if ts is not None and ts != 0 and ts != self.sysid:
+                    if router.route_targeted(self, msg, addr, t, ts):
+                        valid += 1
+                        continue  # delivered to its target (or dropped by the target's rules)
+                elif router.fans_out(addr):
+                    router.route_broadcast(self, msg, addr, t)
+            if self.receive(msg, addr, t):
+                valid += 1
         if valid == 0:
             st.rx_invalid_datagrams += 1
+
+    def receive(self, msg: Any, addr: Addr, t: float, routed: bool = False) -> bool:
+        """One well-formed MAVLink 2 message from ``addr``, for this vehicle: signing policy, peer
+        bookkeeping, dispatch. ``routed``: it arrived on another fleet vehicle's socket, so this
+        vehicle's link cut applies here (a datagram on its own socket was checked already)."""
+        st = self.stats
+        if routed:
+            st.rx_routed_in += 1
+            if self.link_cut:
+                st.rx_dropped_link_cut += 1
+                return False
+        if not self._check_signing(msg):
+            return False
+        st.rx_messages += 1
+        ch = self._channel_for(addr, t)
+        ch.src_sysid, ch.src_compid = msg.get_srcSystem(), msg.get_srcComponent()
+        self._dispatch(msg, ch, t)
+        return True
 
     @staticmethod
     def _is_valid_v1(msg: Any) -> bool:
@@ -611,7 +654,8 @@ class VehicleLink:
         buf = msg.get_msgbuf()
         return bool(buf) and buf[0] == ml.PROTOCOL_MARKER_V1
 
-    def _accept(self, msg: Any) -> bool:
+    def _check_frame(self, msg: Any) -> bool:
+        """Wire-level checks, counted on the link whose socket received the frame."""
         st = self.stats
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
@@ -628,18 +672,23 @@ class VehicleLink:
         if not buf or buf[0] != pm.MAVLINK2_STX:
             st.rx_mavlink1 += 1
             return False
-        if self.signing is not None:
-            verdict = self.signing.check(msg, require=self._signing_required())
-            if not verdict.accepted:
-                if verdict is Verdict.UNSIGNED_REJECTED:
-                    st.rx_unsigned_rejected += 1
-                elif verdict is Verdict.BAD_SIGNATURE:
-                    st.rx_bad_signature += 1
-                else:
-                    st.rx_replay += 1
-                return False
-        st.rx_messages += 1
         return True
+
+    def _check_signing(self, msg: Any) -> bool:
+        """This vehicle's signing policy (also for messages routed to it)."""
+        if self.signing is None:
+            return True
+        verdict = self.signing.check(msg, require=self._signing_required())
+        if verdict.accepted:
+            return True
+        st = self.stats
+        if verdict is Verdict.UNSIGNED_REJECTED:
+            st.rx_unsigned_rejected += 1
+        elif verdict is Verdict.BAD_SIGNATURE:
+            st.rx_bad_signature += 1
+        else:
+            st.rx_replay += 1
+        return False
 
     def _signing_required(self) -> bool:
         try:
@@ -1318,7 +1367,30 @@ class _Shutdown(Exception):
 
 
 class Fleet:
-    """The whole fleet in one asyncio process: see the module docstring."""
+    """The whole fleet in one asyncio process: see the module docstring.
+
+    Routing (the fleet is one process, so it routes like mavlink-router / ArduPilot's MAVLink
+    routing between its vehicles' sockets). A tool on the merged port (a configured ``out``, e.g.
+    MAVProxy/QGC/MAVSDK listening on udpin 127.0.0.1:14550) hears every vehicle but replies only to
+    the socket it heard last, so its messages land on arbitrary vehicles' sockets:
+
+    * a message whose ``target_system`` is another fleet vehicle is delivered to that vehicle,
+      whatever socket it arrived on (and whoever sent it), as if received on that vehicle's own
+      link: its link cut and signing policy apply, the sender becomes (or refreshes) a peer of
+      that vehicle -- no new channel, hence no duplicate stream, when the sender is already an
+      ``out`` -- and the reply goes out from that vehicle's socket to the sender's address;
+    * an untargeted message (no ``target_system``, e.g. a GCS HEARTBEAT, or ``target_system`` 0)
+      from a merged-port sender (its address is a configured ``out``) is delivered to every
+      vehicle, so GCS heartbeats over the merged port feed every vehicle's FS_GCS failsafe. A
+      broadcast request (PARAM_REQUEST_LIST with target 0...) is then answered by every vehicle,
+      as through a real router. Broadcasts from other senders (a client on one vehicle's own port)
+      stay with that vehicle: a per-vehicle port does not turn its client into a fleet-wide peer;
+    * a target that is not a fleet vehicle is counted ``rx_wrong_target`` on the receiving vehicle,
+      and a datagram on a vehicle whose link is cut is dropped there (its radio is down).
+
+    Counted in :class:`EndpointStats` (``rx_routed_out`` on the receiving vehicle, ``rx_routed_in``
+    on the target) and :attr:`FleetStats.routed_messages`.
+    """
 
     RX_QUEUE = 4096
     TX_BUFFER_LIMIT = 1 << 20
@@ -1351,6 +1423,8 @@ class Fleet:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
         self._transports: dict[int, asyncio.DatagramTransport] = {}
+        self._by_sysid: dict[int, VehicleLink] = {}
+        self._merged: frozenset[Addr] = frozenset()
         self._t0 = 0.0
 
     # -------------------------------------------------------------------------- set-up
@@ -1456,6 +1530,30 @@ class Fleet:
             return f"ok {lk.sysid} {spec.name} {lk.vehicle.params.get(spec.name):g}"
         return f"error unknown command {line!r}"
 
+    # --------------------------------------------------------------------------- routing
+
+    def route_targeted(self, src: VehicleLink, msg: Any, addr: Addr, t: float, target: int) -> bool:
+        """Deliver ``msg`` (arrived on ``src``'s socket) to fleet vehicle ``target``; False if none."""
+        dst = self._by_sysid.get(target)
+        if dst is None:
+            return False
+        src.stats.rx_routed_out += 1
+        self.stats.routed_messages += 1
+        dst.receive(msg, addr, t, routed=True)
+        return True
+
+    def fans_out(self, addr: Addr) -> bool:
+        """True for a merged-port sender (its address is a configured ``out``)."""
+        return addr in self._merged
+
+    def route_broadcast(self, src: VehicleLink, msg: Any, addr: Addr, t: float) -> None:
+        """Deliver an untargeted ``msg`` from a merged-port sender to every other fleet vehicle."""
+        for dst in self.links:
+            if dst is not src:
+                src.stats.rx_routed_out += 1
+                self.stats.routed_messages += 1
+                dst.receive(msg, addr, t, routed=True)
+
     def collect_stats(self) -> FleetStats:
         s = self.stats
         if self.sched is not None:
@@ -1474,6 +1572,7 @@ class Fleet:
         self._loop = loop
         self._stop = stop if stop is not None else asyncio.Event()
         outs = cfg.out_addresses()
+        self._merged = frozenset(outs)
         queues: list[asyncio.Queue[tuple[bytes, Addr]]] = []
         transports: list[asyncio.BaseTransport] = []
         frozen = False
@@ -1500,7 +1599,9 @@ class Fleet:
                     with contextlib.suppress(OSError):
                         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
                 link.set_sender(transport.sendto, _room_checker(transport, self.TX_BUFFER_LIMIT))
+                link.router = self
                 self._transports[link.sysid] = transport
+                self._by_sysid[link.sysid] = link
                 self.links.append(link)
                 queues.append(q)
                 self.ports.append(transport.get_extra_info("sockname")[1])
