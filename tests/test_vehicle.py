@@ -293,17 +293,47 @@ def test_line_formation_geometry() -> None:
     states = line_formation(5)
     assert len(states) == 5
     leader = states[0]
-    assert (leader.north_m, leader.east_m, leader.speed_mps, leader.psi_v_rad) == (0.0, 0.0, V0, 0.0)
+    psi_v = 3.0 * math.pi / 4.0  # psi_V = -yaw, yaw = 225 deg (south-west), wrapped to (-pi, pi]
+    assert (leader.north_m, leader.east_m, leader.speed_mps) == (0.0, 0.0, V0)
+    assert leader.psi_v_rad == pytest.approx(psi_v) and leader.heading_deg == pytest.approx(225.0)
+    v_n, v_e, _ = leader.vel_ned_mps
+    assert (v_n, v_e) == (pytest.approx(-V0 / math.sqrt(2.0)), pytest.approx(-V0 / math.sqrt(2.0)))
     for i, s in enumerate(states[1:], start=1):
-        # h_i = (10 i, 10 i) in the paper's (x, z) = 10 i m north (ahead) and 10 i m east (right)
+        # the paper's h_i = (10 i, 10 i) in (x, z) = (north, east), kept as printed
         assert (s.x_m, s.z_m) == (10.0 * i, 10.0 * i)
-        assert s.alt_m == 100.0 and s.speed_mps == V0 and s.heading_deg == 0.0
+        assert s.alt_m == 100.0 and s.speed_mps == V0 and s.psi_v_rad == leader.psi_v_rad
+        # ... and behind the leader: straight back along its track, 10 sqrt(2) i m
+        along = (s.north_m * v_n + s.east_m * v_e) / V0
+        across = (s.north_m * v_e - s.east_m * v_n) / V0
+        assert along == pytest.approx(-10.0 * math.sqrt(2.0) * i) and across == pytest.approx(0.0, abs=1e-9)
+    north = line_formation(3, heading_deg=0.0)  # the old layout: followers ahead and to the right
+    assert [s.psi_v_rad for s in north] == [0.0, 0.0, 0.0] and north[2].heading_deg == 0.0
+    east = line_formation(2, heading_deg=90.0)
+    assert east[1].heading_deg == pytest.approx(90.0) and east[1].vel_ned_mps[1] == pytest.approx(V0)
     custom = line_formation(3, offsets_xz_m=[(-20.0, 5.0), (-40.0, -5.0)])
     assert (custom[2].north_m, custom[2].east_m) == (-40.0, -5.0)
     with pytest.raises(ValueError):
         line_formation(0)
+    with pytest.raises(ValueError):
+        line_formation(2, heading_deg=math.nan)
     fleet = [SimVehicle(i + 1, initial=s) for i, s in enumerate(states)]
     assert [f.sysid for f in fleet] == [1, 2, 3, 4, 5]
+
+
+def test_formation_heading_from_the_fleet_file() -> None:
+    from vehicle_sim.config import ConfigError, build_config
+    from vehicle_sim.endpoint import Fleet
+
+    fleet = Fleet(build_config({"count": 3, "base_port": 0, "outs": []}))
+    assert [round(v.state.heading_deg, 6) for v in fleet.vehicles] == [225.0] * 3
+    centers = [v.autopilot.loiter_center_ne_m for v in fleet.vehicles]
+    assert centers == [(0.0, 0.0), (10.0, 10.0), (20.0, 20.0)]
+    fleet = Fleet(build_config({"count": 2, "base_port": 0, "outs": [],
+                                "formation": {"heading_deg": 90.0, "spacing_m": 20.0}}))
+    assert [round(v.state.heading_deg, 6) for v in fleet.vehicles] == [90.0, 90.0]
+    assert (fleet.vehicles[1].state.north_m, fleet.vehicles[1].state.east_m) == (20.0, 20.0)
+    with pytest.raises(ConfigError):
+        build_config({"count": 2, "formation": {"heading_deg": 360.0}})
 
 
 def test_event_texts_fit_statustext() -> None:

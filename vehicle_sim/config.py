@@ -108,10 +108,15 @@ class HomeConfig(BaseModel):
 
 
 class FormationConfig(BaseModel):
-    """Start-up preset: the paper's line formation behind the leader at the operating point."""
+    """Start-up preset: the paper's line formation behind the leader at the operating point
+    (:func:`vehicle_sim.vehicle.line_formation`: follower i at h_i = (spacing i, spacing i) north/east
+    of the leader, every vehicle at 10*pi m/s on ``heading_deg``; 225 = away from the followers)."""
 
     model_config = _Strict
-    spacing_m: float = Field(10.0, gt=0.0, le=10000.0, description="distance between neighbours, m")
+    spacing_m: float = Field(10.0, gt=0.0, le=10000.0,
+                             description="offset step per follower along north and along east, m")
+    heading_deg: float = Field(225.0, ge=0.0, lt=360.0,
+                               description="common start heading, deg clockwise from north (NED)")
     mode: str = Field("GUIDED", description="initial flight mode (ArduPlane name)")
     armed: bool = True
 

@@ -1433,7 +1433,8 @@ class Fleet:
         from vehicle_sim.vehicle import SimVehicle, line_formation
 
         cfg = self.config
-        states = line_formation(cfg.count, spacing_m=cfg.formation.spacing_m)
+        states = line_formation(cfg.count, spacing_m=cfg.formation.spacing_m,
+                                heading_deg=cfg.formation.heading_deg)
         vehicles = []
         mode = pm.mode_from_name(cfg.formation.mode)
         for i, state in enumerate(states, start=1):

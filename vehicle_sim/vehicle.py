@@ -39,7 +39,8 @@ from vehicle_sim.faults import FAULT_PARAM_NAMES, FaultConfig
 from vehicle_sim.faults import apply as apply_faults
 from vehicle_sim.params import ParamError, ParamStore
 
-__all__ = ["GRAVITY_MPS2", "Setpoint", "SimVehicle", "Telemetry", "VehicleEvent", "line_formation"]
+__all__ = ["FORMATION_HEADING_DEG", "GRAVITY_MPS2", "Setpoint", "SimVehicle", "Telemetry", "VehicleEvent",
+           "line_formation"]
 
 GRAVITY_MPS2 = 9.80665
 #: Longest integration sub-step (s).
@@ -293,24 +294,38 @@ class SimVehicle:
                 self._pending.append(VehicleEvent(t, "link_cut", text, SEV_WARNING))
 
 
+#: Start heading of the line formation preset (deg, NED, clockwise from north): south-west, so that
+#: the paper's follower offsets h_i = (10 i, 10 i) (north-east of the leader) are behind it.
+FORMATION_HEADING_DEG = 225.0
+
+
 def line_formation(
     count: int,
     spacing_m: float = 10.0,
     home_alt_m: float = 100.0,
     speed_mps: float = 10.0 * math.pi,
     offsets_xz_m: Sequence[tuple[float, float]] | None = None,
+    heading_deg: float = FORMATION_HEADING_DEG,
 ) -> list[PlaneState]:
     """Initial states of the paper's formation: index 0 = leader (sysid 1), then followers 1..count-1.
 
-    The leader is at the origin heading along the paper's x (north, psi_V = 0) at the operating speed;
-    follower i sits at ``x_0 + h_i`` with ``h_i = (spacing i, spacing i)`` in the paper's (x, z), i.e.
-    ``spacing*i`` m north (ahead of the leader, along its track) and ``spacing*i`` m east (to its right):
-    a right echelon. ``offsets_xz_m`` overrides the offsets (one (x, z) pair per follower).
+    Follower i starts at ``x_0 + h_i`` with the paper's offsets ``h_i = (spacing i, spacing i)`` in
+    the paper's (x, z) = (north, east): ``spacing*i`` m north and ``spacing*i`` m east of the leader,
+    which is at the origin. Every vehicle flies at ``speed_mps`` (the operating point, 10*pi m/s) on
+    the common heading ``heading_deg`` (NED, clockwise from north; ``psi_V = -yaw`` in the paper's
+    convention). The default, 225 deg (south-west), points the leader away from the followers: the
+    line trails behind the leader along its track, as the paper's scenario starts ("in line
+    formation behind the leader"), and each follower is 10*sqrt(2) m behind the one ahead of it.
+    (``heading_deg=0`` flies north, with the followers ahead of and to the right of the leader.)
+    ``offsets_xz_m`` overrides the offsets (one (x, z) pair per follower).
     """
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
     if offsets_xz_m is not None and len(offsets_xz_m) != count - 1:
         raise ValueError(f"offsets_xz_m needs {count - 1} entries, got {len(offsets_xz_m)}")
+    if not math.isfinite(heading_deg):
+        raise ValueError(f"heading_deg must be finite, got {heading_deg}")
+    psi_v = pm.wrap_pi(pm.psi_v_from_yaw(math.radians(heading_deg)))  # 225 deg -> 3 pi / 4
     states = []
     for i in range(count):
         if i == 0:
@@ -319,5 +334,5 @@ def line_formation(
             dx, dz = offsets_xz_m[i - 1]
         else:
             dx, dz = spacing_m * i, spacing_m * i
-        states.append(PlaneState(float(dx), float(dz), float(home_alt_m), float(speed_mps), 0.0))
+        states.append(PlaneState(float(dx), float(dz), float(home_alt_m), float(speed_mps), psi_v))
     return states
