@@ -143,6 +143,10 @@ class TelemetryRates(BaseModel):
     system_time_hz: float = Field(1.0, ge=0.0, le=1000.0)
     position_target_hz: float = Field(10.0, ge=0.0, le=1000.0)
     named_value_hz: float = Field(0.0, ge=0.0, le=1000.0, description="NAMED_VALUE_FLOAT THRUST/BETA...")
+    gps_raw_hz: float = Field(2.0, ge=0.0, le=1000.0,
+                              description="GPS_RAW_INT (3D fix, 10 satellites; MAVSDK gps_info/raw_gps)")
+    extended_sys_state_hz: float = Field(1.0, ge=0.0, le=1000.0,
+                                         description="EXTENDED_SYS_STATE (landed_state: MAVSDK in_air)")
     param_burst: int = Field(5, ge=1, le=100, description="PARAM_VALUEs sent per physics step on a list")
     coalesce: bool = Field(True, description="the stream frames due at one physics step go to a destination "
                            "in one datagram (as ArduPilot's UDP links do); false: one frame per datagram")

@@ -92,8 +92,13 @@ MSG_NAMED_VALUE_FLOAT = ml.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT
 MSG_AUTOPILOT_VERSION = ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 MSG_HOME_POSITION = ml.MAVLINK_MSG_ID_HOME_POSITION
 MSG_EXTENDED_SYS_STATE = ml.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+MSG_GPS_RAW_INT = ml.MAVLINK_MSG_ID_GPS_RAW_INT
 
-#: Messages streamed on a schedule (SET_MESSAGE_INTERVAL applies to these).
+#: Every message the vehicle can produce on a schedule: MAV_CMD_SET_MESSAGE_INTERVAL accepts exactly
+#: these (ArduPilot answers DENIED for an id it has no ap_message for; so do we). The default rates
+#: come from ``[telemetry]`` (TelemetryRates); HOME_POSITION and AUTOPILOT_VERSION are off by default
+#: (sent on request, as ArduPlane does) but may be streamed. The order is the frame order in a
+#: coalesced datagram.
 STREAM_IDS: tuple[int, ...] = (
     MSG_HEARTBEAT,
     MSG_LOCAL_POSITION_NED,
@@ -104,12 +109,18 @@ STREAM_IDS: tuple[int, ...] = (
     MSG_SYSTEM_TIME,
     MSG_POSITION_TARGET_LOCAL_NED,
     MSG_NAMED_VALUE_FLOAT,
+    MSG_GPS_RAW_INT,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_HOME_POSITION,
+    MSG_AUTOPILOT_VERSION,
 )
 
-#: REQUEST_DATA_STREAM groups as ArduPlane maps them (restricted to the messages we produce).
+#: REQUEST_DATA_STREAM groups as ArduPlane maps them (restricted to the messages we produce);
+#: GPS_RAW_INT is in ArduPilot's EXTENDED_STATUS group (SRx_EXT_STAT), EXTENDED_SYS_STATE with it.
 DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     ml.MAV_DATA_STREAM_RAW_SENSORS: (),
-    ml.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_SYS_STATUS, MSG_POSITION_TARGET_LOCAL_NED),
+    ml.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_POSITION_TARGET_LOCAL_NED,
+                                         MSG_EXTENDED_SYS_STATE),
     ml.MAV_DATA_STREAM_RC_CHANNELS: (),
     ml.MAV_DATA_STREAM_RAW_CONTROLLER: (),
     ml.MAV_DATA_STREAM_POSITION: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
@@ -122,9 +133,29 @@ DATA_STREAM_GROUPS[ml.MAV_DATA_STREAM_ALL] = tuple(
 )
 
 #: Messages MAV_CMD_REQUEST_MESSAGE can ask for (besides the streams).
-REQUESTABLE_IDS: frozenset[int] = frozenset(
-    {*STREAM_IDS, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE}
-)
+REQUESTABLE_IDS: frozenset[int] = frozenset(STREAM_IDS)
+
+#: Streams off by default in every configuration (on request, or when a GCS sets an interval).
+_ON_REQUEST_IDS = (MSG_HOME_POSITION, MSG_AUTOPILOT_VERSION)
+
+#: GPS_RAW_INT of a healthy simulated receiver, SITL-like: 3D fix, 10 satellites, HDOP 1.21 and VDOP
+#: 2.00 (eph/epv are DOP * 100, unitless), 0.3 m / 0.5 m horizontal / vertical and 0.1 m/s speed
+#: accuracy (mm, mm/s); the ellipsoid altitude equals AMSL (no geoid model), no GPS yaw (0).
+GPS_FIX_TYPE = ml.GPS_FIX_TYPE_3D_FIX
+GPS_SATELLITES = 10
+GPS_EPH, GPS_EPV = 121, 200
+GPS_H_ACC_MM, GPS_V_ACC_MM, GPS_VEL_ACC_MMPS = 300, 500, 100
+
+#: EXTENDED_SYS_STATE: no VTOL configuration (MAV_VTOL_STATE_UNDEFINED, as ArduPlane without a
+#: quadplane); the simulated planes have no ground phase, so they are always MAV_LANDED_STATE_IN_AIR
+#: (ArduPlane: IN_AIR while ``is_flying()``).
+VTOL_STATE = ml.MAV_VTOL_STATE_UNDEFINED
+LANDED_STATE = ml.MAV_LANDED_STATE_IN_AIR
+
+#: SYS_STATUS battery: a full 3S pack (12.6 V, 100 %), no current sensor (-1) and no drain: the
+#: dynamics have no energy budget, and a drain would only make long runs trip GCS low-battery alarms.
+#: (ArduPilot SITL starts at 100 % too, and drains with its simulated current.)
+BATTERY_MV, BATTERY_CURRENT_CA, BATTERY_REMAINING_PCT = 12600, -1, 100
 
 CAPABILITIES = (
     ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -151,6 +182,7 @@ _SENSORS = (
     | ml.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | ml.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | ml.MAV_SYS_STATUS_AHRS
+    | ml.MAV_SYS_STATUS_SENSOR_BATTERY
 )
 
 _GUIDED_LIKE = {pm.PlaneMode.AUTO, pm.PlaneMode.RTL, pm.PlaneMode.LOITER, pm.PlaneMode.GUIDED,
@@ -171,13 +203,16 @@ _ENC_LOCAL_POSITION_NED = pm.FrameEncoder(ml.MAVLink_local_position_ned_message)
 _ENC_GLOBAL_POSITION_INT = pm.FrameEncoder(ml.MAVLink_global_position_int_message)
 _ENC_ATTITUDE = pm.FrameEncoder(ml.MAVLink_attitude_message)
 _ENC_VFR_HUD = pm.FrameEncoder(ml.MAVLink_vfr_hud_message)
+_ENC_GPS_RAW_INT = pm.FrameEncoder(ml.MAVLink_gps_raw_int_message)
+_ENC_EXTENDED_SYS_STATE = pm.FrameEncoder(ml.MAVLink_extended_sys_state_message)
 _HEADER_LEN_V1 = ml.HEADER_LEN_V1
 
 #: Messages we receive and deliberately do nothing with (no "unhandled" log for them).
 _IGNORED_TYPES = frozenset(
     {"SYSTEM_TIME", "RADIO_STATUS", "COMMAND_ACK", "PARAM_VALUE", "STATUSTEXT", "MISSION_ACK",
      "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "SYS_STATUS",
-     "POSITION_TARGET_LOCAL_NED", "MESSAGE_INTERVAL", "AUTOPILOT_VERSION", "PING", "RC_CHANNELS"}
+     "POSITION_TARGET_LOCAL_NED", "MESSAGE_INTERVAL", "AUTOPILOT_VERSION", "PING", "RC_CHANNELS",
+     "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION"}
 )
 
 
@@ -473,6 +508,9 @@ class VehicleLink:
         }
         for mid in STREAM_IDS:
             self.default_interval.setdefault(mid, math.inf)
+        #: The streams some channel may be sending (finite default or any override), in STREAM_IDS
+        #: order: the schedule loops over these only (None: recompute, see _scheduled_ids).
+        self._active_ids: tuple[int, ...] | None = None
         # Output codec (signs when a key is given); the input parser holds no key: signatures are
         # verified by SigningPolicy so a forged frame cannot disturb the replay state.
         self.tx = pm.make_codec(self.sysid, pm.VEHICLE_COMPID, signing_key=signing_key, link_id=link_id)
@@ -496,6 +534,8 @@ class VehicleLink:
             MSG_GLOBAL_POSITION_INT: self._frame_global_position,
             MSG_ATTITUDE: self._frame_attitude,
             MSG_VFR_HUD: self._frame_vfr_hud,
+            MSG_GPS_RAW_INT: self._frame_gps_raw_int,
+            MSG_EXTENDED_SYS_STATE: self._frame_extended_sys_state,
         }
         self._handlers: dict[str, Callable[[Any, Channel, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
@@ -964,6 +1004,7 @@ class VehicleLink:
             ch.overrides[mid] = us * 1e-6
         ch.due[mid] = t  # (re)start the stream now
         self._next_due = -math.inf
+        self._active_ids = None
         return ml.MAV_RESULT_ACCEPTED
 
     def _on_request_data_stream(self, msg: Any, ch: Channel, t: float) -> None:
@@ -975,6 +1016,7 @@ class VehicleLink:
             ch.overrides[mid] = (1.0 / rate) if rate > 0 else math.inf
             ch.due[mid] = t
         self._next_due = -math.inf
+        self._active_ids = None
 
     # setpoints -------------------------------------------------------------------------
 
@@ -1068,8 +1110,8 @@ class VehicleLink:
             return ml.MAVLink_sys_status_message(
                 # GEOFENCE healthy (no fence, never breached: MAVProxy says "fence breach" otherwise)
                 _SENSORS, _SENSORS, _SENSORS | ml.MAV_SYS_STATUS_GEOFENCE,
-                _clamp_int(self.load * 1000.0, 0, 1000), 12600, -1, -1, drop,
-                min(st.rx_rejected, 65535), 0, 0, 0, 0,
+                _clamp_int(self.load * 1000.0, 0, 1000), BATTERY_MV, BATTERY_CURRENT_CA,
+                BATTERY_REMAINING_PCT, drop, min(st.rx_rejected, 65535), 0, 0, 0, 0,
             )
         if mid == MSG_SYSTEM_TIME:
             return ml.MAVLink_system_time_message(int(self.wall_clock() * 1e6), ms)
@@ -1088,9 +1130,25 @@ class VehicleLink:
                 pm.deg_to_e7(h.lat_deg), pm.deg_to_e7(h.lon_deg), round(h.alt_m * 1000),
                 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.wall_clock() * 1e6),
             )
+        if mid == MSG_GPS_RAW_INT:
+            return ml.MAVLink_gps_raw_int_message(*self._gps_raw_fields(tel))
         if mid == MSG_EXTENDED_SYS_STATE:
-            return ml.MAVLink_extended_sys_state_message(ml.MAV_VTOL_STATE_FW, ml.MAV_LANDED_STATE_IN_AIR)
+            return ml.MAVLink_extended_sys_state_message(VTOL_STATE, LANDED_STATE)
         return None
+
+    def _gps_raw_fields(self, tel: Any) -> tuple[int, ...]:
+        """GPS_RAW_INT fields (constructor order): the position of GLOBAL_POSITION_INT (same home
+        conversion), groundspeed (cm/s) and course over ground from the NED velocity (cdeg,
+        UINT16_MAX when not moving), the receiver constants above."""
+        n, e, d = tel.pos_ned_m
+        vn, ve = float(tel.vel_ned_mps[0]), float(tel.vel_ned_mps[1])
+        lat, lon, alt = pm.ned_to_global(self.home, float(n), float(e), float(d))
+        alt_mm = _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1)
+        moving = vn * vn + ve * ve > 0.01  # > 0.1 m/s
+        cog = round(math.degrees(math.atan2(ve, vn)) * 100.0) % 36000 if moving else 65535
+        return (int(tel.t_s * 1e6), GPS_FIX_TYPE, round(lat * 1e7), round(lon * 1e7), alt_mm, GPS_EPH,
+                GPS_EPV, _clamp_int(float(tel.groundspeed_mps) * 100.0, 0, 65534), cog, GPS_SATELLITES,
+                alt_mm, GPS_H_ACC_MM, GPS_V_ACC_MM, GPS_VEL_ACC_MMPS, 0, 0)
 
     def _position_target(self, tel: Any, ms: int) -> Any:
         sp = tel.setpoint
@@ -1165,7 +1223,10 @@ class VehicleLink:
         inf = math.inf
         next_due = inf
         channels = self.channels.values()
-        for mid in STREAM_IDS:
+        active = self._active_ids
+        if active is None:
+            active = self._active_ids = self._scheduled_ids()
+        for mid in active:
             default = self.default_interval[mid]
             due_addrs: list[Addr] = []
             for ch in channels:
@@ -1214,6 +1275,13 @@ class VehicleLink:
         if out:
             for addr, bufs in out.items():
                 self._deliver_coalesced(bufs, addr)
+
+    def _scheduled_ids(self) -> tuple[int, ...]:
+        """The streams with a finite interval by default or in some channel's overrides (a stale
+        override of a forgotten channel only costs a skipped loop iteration)."""
+        inf = math.inf
+        return tuple(mid for mid in STREAM_IDS if self.default_interval[mid] != inf
+                     or any(ch.overrides.get(mid, inf) != inf for ch in self.channels.values()))
 
     def _deliver_coalesced(self, bufs: list[bytes], addr: Addr) -> None:
         """The frames in as few datagrams as fit ``_DATAGRAM_MAX`` bytes (frames never split)."""
@@ -1268,6 +1336,12 @@ class VehicleLink:
         return self._frame(_ENC_VFR_HUD, float(tel.airspeed_mps), float(tel.groundspeed_mps),
                            _clamp_int(float(tel.heading_deg), -(2**15), 2**15) % 360,
                            _clamp_int(float(tel.throttle_pct), 0, 100), self.home.alt_m - d, -vd)
+
+    def _frame_gps_raw_int(self, tel: Any) -> bytes:
+        return self._frame(_ENC_GPS_RAW_INT, *self._gps_raw_fields(tel))
+
+    def _frame_extended_sys_state(self, tel: Any) -> bytes:
+        return self._frame(_ENC_EXTENDED_SYS_STATE, VTOL_STATE, LANDED_STATE)
 
     def tick(self, t: float) -> None:
         self.step(t)
@@ -1461,6 +1535,9 @@ class Fleet:
             MSG_SYSTEM_TIME: r.system_time_hz,
             MSG_POSITION_TARGET_LOCAL_NED: r.position_target_hz,
             MSG_NAMED_VALUE_FLOAT: r.named_value_hz,
+            MSG_GPS_RAW_INT: r.gps_raw_hz,
+            MSG_EXTENDED_SYS_STATE: r.extended_sys_state_hz,
+            **{mid: 0.0 for mid in _ON_REQUEST_IDS},
         }
 
     def now(self) -> float:
