@@ -5,12 +5,12 @@ MAVSDK instance listens (``udpin://127.0.0.1:PORT``); a second MAVSDK instance t
 (``udpout://127.0.0.1:<vehicle 2 port>``). A pymavlink client on its own socket watches vehicle 1's
 HEARTBEAT custom_mode as ground truth for MAVSDK's flight-mode mapping and its mode-changing actions.
 
-Known gaps, tolerated rather than asserted (see the comments at each check):
+``Telemetry.in_air()`` / ``landed_state()`` come from EXTENDED_SYS_STATE.landed_state (streamed at
+1 Hz: IN_AIR) and ``Telemetry.gps_info()`` from GPS_RAW_INT (2 Hz: 3D fix, 10 satellites); MAVSDK's
+``set_rate_landed_state`` / ``set_rate_gps_info`` (MAV_CMD_SET_MESSAGE_INTERVAL) are accepted.
 
-* ``Telemetry.in_air()`` / ``landed_state()`` come from EXTENDED_SYS_STATE.landed_state, which the
-  vehicle does not stream and for which it denies MAV_CMD_SET_MESSAGE_INTERVAL; MAVSDK then reports
-  ``in_air() == False`` / ``LandedState.UNKNOWN`` for a plane in flight.
-* ``Telemetry.gps_info()`` comes from GPS_RAW_INT, which the vehicle does not send (0 satellites, no fix).
+Known gap, tolerated rather than asserted (see the comment at the check):
+
 * MAVSDK's Telemetry.FlightMode has no GUIDED: 4.x maps ArduPlane GUIDED (15) to ``UNKNOWN`` (older
   versions: ``OFFBOARD``). LOITER and RTL map to ``HOLD`` and ``RETURN_TO_LAUNCH``.
 
@@ -87,7 +87,7 @@ def test_mavsdk_discovers_reads_telemetry_params_and_acts(
     from mavsdk.plugins.action import Action, ActionError, ActionResult
     from mavsdk.plugins.info import Info
     from mavsdk.plugins.param import Param, ParamError, ParamResult
-    from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+    from mavsdk.plugins.telemetry import FixType, FlightMode, LandedState, Telemetry, TelemetryError
 
     log: list[str] = []
 
@@ -170,11 +170,22 @@ def test_mavsdk_discovers_reads_telemetry_params_and_acts(
         # UNKNOWN (MAVSDK <= 2 mapped it to OFFBOARD). Any other value would be a wrong decoding.
         assert guided_fm in (FlightMode.UNKNOWN, FlightMode.OFFBOARD), guided_fm
 
-        # in_air/landed_state: from EXTENDED_SYS_STATE, which the vehicle does not stream (and whose
-        # SET_MESSAGE_INTERVAL it denies). Tolerated: never "on the ground" for this airborne plane.
-        landed = tel.landed_state()
-        assert landed in (LandedState.UNKNOWN, LandedState.IN_AIR), landed
-        assert tel.in_air() == (landed == LandedState.IN_AIR)
+        # in_air/landed_state: from EXTENDED_SYS_STATE (1 Hz); the airborne plane is IN_AIR
+        landed = _wait("Telemetry.landed_state", tel.landed_state, lambda x: x == LandedState.IN_AIR, 3.0)
+        assert tel.in_air() is True
+        # gps_info: from GPS_RAW_INT (2 Hz), a 3D fix with satellites
+        gps = _wait("Telemetry.gps_info", tel.gps_info, lambda g: g.num_satellites > 0, 3.0)
+        assert gps.fix_type == FixType.FIX_3D and gps.num_satellites == 10, gps
+        # MAVSDK sets both rates with MAV_CMD_SET_MESSAGE_INTERVAL: accepted (TelemetryError otherwise)
+        try:
+            tel.set_rate_landed_state(2.0)
+            tel.set_rate_gps_info(5.0)
+        except TelemetryError as exc:
+            raise AssertionError(f"set_rate refused: {exc.result!r}") from exc
+        t0 = time.monotonic()
+        watch.set_interval(1, ml.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0)  # on the watcher's own channel too
+        watch.wait_for("GPS_RAW_INT", timeout=2.0, since=t0)
+        assert tel.gps_info().fix_type == FixType.FIX_3D and tel.in_air() is True
 
         # --- parameters, vehicle 1 (udpin instance)
         p1 = Param(s1)
@@ -235,7 +246,8 @@ def test_mavsdk_discovers_reads_telemetry_params_and_acts(
               f"{s1.vehicle_type().name}, fw {version.flight_sw_major}.{version.flight_sw_minor}."
               f"{version.flight_sw_patch}; pos ({pos.latitude_deg:.6f}, {pos.longitude_deg:.6f}) "
               f"rel {pos.relative_altitude_m:.1f} m; airspeed {fw.airspeed_m_s:.2f} m/s; "
-              f"GUIDED -> {guided_fm.name}; landed_state {landed.name}; gps {tel.gps_info()}; "
+              f"GUIDED -> {guided_fm.name}; landed_state {landed.name}; gps {gps.fix_type.name} "
+              f"{gps.num_satellites} sats; "
               f"{len(names)} params; MAVSDK warnings: {len(log)}")
     finally:
         for m in instances:

@@ -370,6 +370,89 @@ def test_commands_modes_and_stream_control(fleet_factory: Any, client_factory: A
     assert fleet.fleet.vehicles[0].mode == GUIDED
 
 
+def test_gps_raw_int_and_extended_sys_state_streams(fleet_factory: Any, client_factory: Any) -> None:
+    """GPS_RAW_INT (2 Hz) and EXTENDED_SYS_STATE (1 Hz) by default, fields consistent with
+    GLOBAL_POSITION_INT; SET_MESSAGE_INTERVAL / REQUEST_MESSAGE / REQUEST_DATA_STREAM drive them."""
+    gps_id, ess_id = ml.MAVLINK_MSG_ID_GPS_RAW_INT, ml.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+    fleet = fleet_factory()
+    c = client_factory(fleet.ports[0])
+    c.heartbeat()
+    c.wait_for(_hb_from(1, GUIDED), timeout=3)
+    t0 = time.monotonic() + 0.2
+    time.sleep(4.4)
+    window = [(t, m) for t, m in c.messages(since=t0) if t < t0 + 4.0]
+    gps = [m for _, m in window if m.get_type() == "GPS_RAW_INT"]
+    ess = [m for _, m in window if m.get_type() == "EXTENDED_SYS_STATE"]
+    assert 7 <= len(gps) <= 9, len(gps)  # 2 Hz over 4 s
+    assert 3 <= len(ess) <= 5, len(ess)  # 1 Hz over 4 s
+    assert all(m.vtol_state == ml.MAV_VTOL_STATE_UNDEFINED for m in ess)  # not a VTOL
+    assert all(m.landed_state == ml.MAV_LANDED_STATE_IN_AIR for m in ess)
+    gpi = [m for _, m in window if m.get_type() == "GLOBAL_POSITION_INT"]
+    for g in gps:
+        assert g.fix_type == ml.GPS_FIX_TYPE_3D_FIX and g.satellites_visible == 10, g
+        assert 0 < g.eph < 300 and 0 < g.epv < 500 and g.h_acc > 0 and g.v_acc > 0, g
+        # same home conversion as GLOBAL_POSITION_INT: the sample of the same physics step matches
+        ref = min(gpi, key=lambda m: abs(m.time_boot_ms - g.time_usec / 1000.0))
+        dt = abs(ref.time_boot_ms - g.time_usec / 1000.0) / 1000.0
+        tol_e7 = (0.5 + 35.0 * dt) / 111_000.0 * 1e7 / math.cos(math.radians(pm.DEFAULT_HOME.lat_deg))
+        assert abs(g.lat - ref.lat) <= tol_e7 and abs(g.lon - ref.lon) <= tol_e7, (g, ref)
+        assert g.alt == pytest.approx(ref.alt, abs=1000) and g.alt_ellipsoid == g.alt
+        speed = math.hypot(ref.vx, ref.vy)  # cm/s
+        assert g.vel == pytest.approx(speed, abs=30), (g, ref)
+        cog = math.degrees(math.atan2(ref.vy, ref.vx)) % 360.0
+        assert abs((g.cog / 100.0 - cog + 180.0) % 360.0 - 180.0) < 10.0, (g, ref)
+    _, st = c.wait_for("SYS_STATUS", timeout=2)
+    assert (st.voltage_battery, st.battery_remaining) == (12600, 100)
+
+    def cmd(command: int, *params: float) -> Any:
+        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
+        return c.request(ml.MAVLink_command_long_message(1, 1, command, 0, *p), ack_for(command))
+
+    def interval(mid: int) -> int:
+        t0 = time.monotonic()
+        c.command_long(1, ml.MAV_CMD_GET_MESSAGE_INTERVAL, mid)
+        _, mi = c.wait_for(lambda m: m.get_type() == "MESSAGE_INTERVAL" and m.message_id == mid, since=t0)
+        return int(mi.interval_us)
+
+    def rate(mtype: str, seconds: float = 2.0) -> int:
+        t0 = time.monotonic() + 0.15
+        time.sleep(seconds + 0.3)
+        return len([1 for t, _ in c.messages(mtype, since=t0) if t < t0 + seconds])
+
+    assert (interval(gps_id), interval(ess_id)) == (500000, 1000000)
+    assert cmd(ml.MAV_CMD_SET_MESSAGE_INTERVAL, ess_id, 100000).result == ml.MAV_RESULT_ACCEPTED
+    assert cmd(ml.MAV_CMD_SET_MESSAGE_INTERVAL, gps_id, 200000).result == ml.MAV_RESULT_ACCEPTED
+    assert (interval(gps_id), interval(ess_id)) == (200000, 100000)
+    t0 = time.monotonic() + 0.15
+    time.sleep(2.3)
+    n_ess = len([1 for t, _ in c.messages("EXTENDED_SYS_STATE", since=t0) if t < t0 + 2.0])
+    n_gps = len([1 for t, _ in c.messages("GPS_RAW_INT", since=t0) if t < t0 + 2.0])
+    assert 17 <= n_ess <= 23 and 9 <= n_gps <= 11, (n_ess, n_gps)  # 10 Hz and 5 Hz
+    assert cmd(ml.MAV_CMD_SET_MESSAGE_INTERVAL, ess_id, -1).result == ml.MAV_RESULT_ACCEPTED
+    assert cmd(ml.MAV_CMD_SET_MESSAGE_INTERVAL, gps_id, -1).result == ml.MAV_RESULT_ACCEPTED
+    t0 = time.monotonic() + 0.3
+    time.sleep(1.2)
+    assert c.messages("EXTENDED_SYS_STATE", since=t0) == [] and c.messages("GPS_RAW_INT", since=t0) == []
+    # REQUEST_MESSAGE while the streams are off: one message each
+    for mid, mtype in ((gps_id, "GPS_RAW_INT"), (ess_id, "EXTENDED_SYS_STATE")):
+        t0 = time.monotonic()
+        assert cmd(ml.MAV_CMD_REQUEST_MESSAGE, mid).result == ml.MAV_RESULT_ACCEPTED
+        c.wait_for(mtype, timeout=1, since=t0)
+    # REQUEST_DATA_STREAM EXTENDED_STATUS at 4 Hz carries both (ArduPilot's SRx_EXT_STAT group)
+    c.send(ml.MAVLink_request_data_stream_message(1, 1, ml.MAV_DATA_STREAM_EXTENDED_STATUS, 4, 1))
+    assert 3 <= rate("GPS_RAW_INT", 1.0) <= 5
+    assert 3 <= len([1 for _, m in c.messages("EXTENDED_SYS_STATE", since=time.monotonic() - 1.2)]) <= 6
+    # every message the vehicle can produce takes an interval, e.g. HOME_POSITION (off by default)
+    home_id = ml.MAVLINK_MSG_ID_HOME_POSITION
+    assert interval(home_id) == -1
+    assert cmd(ml.MAV_CMD_SET_MESSAGE_INTERVAL, home_id, 500000).result == ml.MAV_RESULT_ACCEPTED
+    assert 1 <= rate("HOME_POSITION", 1.0) <= 3
+    assert cmd(ml.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000).result == ml.MAV_RESULT_DENIED
+    raw_imu = ml.MAVLINK_MSG_ID_RAW_IMU  # a message the vehicle cannot produce
+    assert cmd(ml.MAV_CMD_SET_MESSAGE_INTERVAL, raw_imu, 1000).result == ml.MAV_RESULT_DENIED
+    assert interval(raw_imu) == 0  # "not available"
+
+
 def _fleet_time_offset(c: MavClient) -> float:
     """local monotonic - fleet time, from the freshest LOCAL_POSITION_NED samples (min latency)."""
     samples = c.messages("LOCAL_POSITION_NED", since=time.monotonic() - 0.5)
