@@ -21,6 +21,10 @@ are kept per peer ("channel"), as ArduPilot keeps them per serial channel: a MAV
 4 Hz with REQUEST_DATA_STREAM does not slow the 50 Hz position stream another GCS relies on.
 In a fleet, messages for another vehicle (``target_system``) and broadcasts from the merged port are
 routed between the vehicles' sockets like mavlink-router does (see :class:`Fleet`, "Routing").
+Every message in :data:`STREAM_IDS` can be streamed (SET_MESSAGE_INTERVAL accepts exactly these, DENIED
+otherwise, as ArduPilot), including GPS_RAW_INT (2 Hz default: 3D fix, 10 satellites, SITL-like
+HDOP/VDOP) and EXTENDED_SYS_STATE (1 Hz: IN_AIR, VTOL undefined), which MAVSDK's gps_info() and
+in_air()/landed_state() are built from; HOME_POSITION and AUTOPILOT_VERSION are off by default.
 
 Telemetry cost (the fleet's hot path, see ``tests/bench_vehicle.py``): each due message is encoded
 once per step and the same bytes go to every destination; the high-rate streams are packed by
