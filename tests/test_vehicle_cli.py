@@ -86,7 +86,7 @@ def test_duration_stops_by_itself() -> None:
         ("count = 0\n", "count"),
         ("[params]\nGUID_TIMOUT = 1\n", "GUID_TIMOUT"),
         ("[[faults]]\nat_s = 1\nsysid = 9\nparam = 'SIM_LINK_CUT'\nvalue = 1\n", "faults[0].sysid"),
-        ("outs = ['8.8.8.8:14550']\n", "outs"),
+        ("outs = ['203.0.113.5:14550']\n", "outs"),
         ("count = [\n", "not valid TOML"),
         ("[telemetry]\nheartbeat_hz = -1\n", "telemetry.heartbeat_hz"),
     ],
@@ -102,7 +102,7 @@ def test_bad_fleet_file_exits_2_naming_the_field(tmp_path: Path, toml: str, fiel
 
 @pytest.mark.parametrize(
     "args",
-    [["--count", "0"], ["--out", "192.168.1.10:14550"], ["--bind", "0.0.0.0"], ["--frobnicate"],
+    [["--count", "0"], ["--out", "192.0.2.10:14550"], ["--bind", "0.0.0.0"], ["--frobnicate"],
      ["--count", "x"], ["--signing-key", "/nonexistent/key"]],
 )
 def test_bad_arguments_exit_2_without_traceback(args: list[str]) -> None:
@@ -120,9 +120,9 @@ def test_cli_overrides_and_remote_rule() -> None:
     cfg = build_config({"count": 2}, {"count": 4, "base_port": 0, "outs": []})
     assert cfg.count == 4 and cfg.outs == []
     with pytest.raises(ConfigError, match="allow-remote"):
-        build_config({"outs": ["10.1.2.3:14550"]})
-    assert build_config({"outs": ["10.1.2.3:14550"], "allow_remote": True}).out_addresses() == [
-        ("10.1.2.3", 14550)]
+        build_config({"outs": ["198.51.100.7:14550"]})
+    assert build_config({"outs": ["198.51.100.7:14550"], "allow_remote": True}).out_addresses() == [
+        ("198.51.100.7", 14550)]
     with pytest.raises(ConfigError, match="restore_at_s"):
         build_config({"faults": [{"at_s": 2, "param": "SIM_LINK_CUT", "value": 1, "restore_at_s": 1}]})
 
