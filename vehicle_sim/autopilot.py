@@ -71,8 +71,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from protocol import mavlink as pm
-from protocol.mavlink import PlaneMode
+from protocol import ardupilot as pm
+from protocol.ardupilot import PlaneMode
 from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState
 from vehicle_sim.params import ParamStore
 

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from protocol import mavlink as pm
+from protocol import ardupilot as pm
 from protocol.faults import NO_FAULT, ActuatorFault, FaultKind, Saturation, actuate, fault_rates
 from vehicle_sim.dynamics import ActuatorCommand
 

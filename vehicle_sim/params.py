@@ -13,7 +13,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from protocol import mavlink as pm
+from protocol import ardupilot as pm
 
 __all__ = ["PARAM_SPECS", "ParamError", "ParamSpec", "ParamStore"]
 

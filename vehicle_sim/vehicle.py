@@ -22,8 +22,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
-from protocol import mavlink as pm
-from protocol.mavlink import SUPPORTED_MODES, PlaneMode
+from protocol import ardupilot as pm
+from protocol.ardupilot import SUPPORTED_MODES, PlaneMode
 from vehicle_sim import dynamics
 from vehicle_sim.autopilot import (
     SEV_INFO,

@@ -1,0 +1,77 @@
+"""Rules of the house: the pure cores import numpy/scipy/cvxpy at most, never I/O libraries.
+
+The offline simulator and the live service call the same pure functions; an I/O import sneaking into
+them (pymavlink, asyncio, sockets, zenoh) would break that. Checked two ways: statically (every import
+statement of every pure module) and at run time (a fresh interpreter importing all of them).
+"""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PURE_FILES = sorted(
+    [
+        *ROOT.glob("gcs/control/*.py"),
+        ROOT / "protocol" / "faults.py",
+        ROOT / "protocol" / "ardupilot.py",
+        *(ROOT / "vehicle_sim" / f"{m}.py" for m in ("dynamics", "autopilot", "faults", "params", "vehicle")),
+    ]
+)
+ALLOWED_THIRD_PARTY = {"numpy", "scipy", "cvxpy"}
+ALLOWED_FIRST_PARTY = {
+    "gcs.control",
+    "protocol.faults",
+    "protocol.ardupilot",
+    *(f"vehicle_sim.{m}" for m in ("dynamics", "autopilot", "faults", "params", "vehicle")),
+}
+FORBIDDEN = {"asyncio", "socket", "selectors", "ssl", "zenoh", "pymavlink", "subprocess", "threading.Timer"}
+STDLIB_OK = set(sys.stdlib_module_names) - FORBIDDEN
+
+
+def _module_name(path: Path) -> str:
+    return ".".join(path.relative_to(ROOT).with_suffix("").parts)
+
+
+def _imports(path: Path) -> list[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    out: list[str] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            if node.module in ("gcs", "protocol", "vehicle_sim"):  # `from protocol import mavlink`
+                out += [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                out.append(node.module)
+    return out
+
+
+@pytest.mark.parametrize("path", PURE_FILES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_pure_module_imports_only_math(path: Path) -> None:
+    for name in _imports(path):
+        top = name.split(".")[0]
+        if top in ALLOWED_THIRD_PARTY or top == "__future__":
+            continue
+        if top in ("gcs", "protocol", "vehicle_sim"):
+            assert any(name == p or name.startswith(p + ".") for p in ALLOWED_FIRST_PARTY), (
+                f"{path.name} imports {name}, which is not part of a pure core"
+            )
+            continue
+        assert top in STDLIB_OK, f"{path.name} imports {name!r}: pure cores use numpy/scipy/cvxpy only"
+
+
+def test_pure_cores_load_no_io_library_at_run_time() -> None:
+    mods = [_module_name(p) for p in PURE_FILES if p.name != "__init__.py"]
+    code = (
+        "import sys\n"
+        + "".join(f"import {m}\n" for m in mods)
+        + "bad = sorted(m for m in ('pymavlink', 'zenoh', 'asyncio') if m in sys.modules)\n"
+        + "print(','.join(bad))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "", f"pure cores loaded I/O libraries: {out.stdout.strip()}"
