@@ -529,6 +529,32 @@ def test_setpoint_stream_tracked_straight_and_on_circle(fleet_factory: Any, clie
     assert tgt.coordinate_frame == ml.MAV_FRAME_LOCAL_NED
 
 
+def test_setpoint_stream_converges_from_an_offset(fleet_factory: Any, client_factory: Any) -> None:
+    """A reference 40 m to the side and 30 m ahead of the plane: the error shrinks below 5 m and stays."""
+    fleet = fleet_factory()
+    c = client_factory(fleet.ports[0])
+    c.heartbeat()
+    _, lp = c.wait_for("LOCAL_POSITION_NED", timeout=3)
+    v0 = 10.0 * math.pi
+    t_a = lp.time_boot_ms / 1000.0 + 0.2
+    chi0 = math.atan2(lp.vy, lp.vx)
+    along, side = 30.0, 40.0  # m: ahead along the course, to the right of it
+    p_a = (lp.x + lp.vx * 0.2 + along * math.cos(chi0) - side * math.sin(chi0),
+           lp.y + lp.vy * 0.2 + along * math.sin(chi0) + side * math.cos(chi0))
+
+    def offset_line(tf: float) -> Any:
+        s = v0 * (tf - t_a)
+        return ((p_a[0] + s * math.cos(chi0), p_a[1] + s * math.sin(chi0)),
+                (v0 * math.cos(chi0), v0 * math.sin(chi0)), (0.0, 0.0))
+
+    errs = _stream_and_measure(c, offset_line, t_a, t_a + 16.0, t_a, pm.TYPE_MASK_POS_VEL)
+    assert len(errs) > 500
+    first, settled = errs[:25], errs[len(errs) * 3 // 4:]  # first 0.5 s; last 4 s
+    print(f"offset convergence: start {statistics.fmean(first):.1f} m, last 4 s max {max(settled):.2f} m")
+    assert statistics.fmean(first) > 30.0  # the offset was really there
+    assert max(settled) < 5.0
+
+
 def test_guided_timeout_failsafe_fires_on_time(fleet_factory: Any, client_factory: Any) -> None:
     fleet = fleet_factory(params={"GUID_TIMEOUT": 1.0})
     c = client_factory(fleet.ports[0])
