@@ -38,8 +38,15 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     if not (0 < lo < hi):
         _err(f"--lambda-lo/--lambda-hi must satisfy 0 < lo < hi, got {lo}, {hi}")
         return 2
+    d = synthesis.DEFAULT_GAIN_BOUND
+    decay = d.center - d.radius if args.decay_rate is None else args.decay_rate
+    fastest = d.center + d.radius if args.max_rate is None else args.max_rate
+    if not (0 < decay < fastest):
+        _err(f"--decay-rate/--max-rate must satisfy 0 < decay < max, got {decay:g}, {fastest:g}")
+        return 2
+    bound = synthesis.GainBound.disk_from_rates(decay, fastest)
     plant = model.paper_plant()
-    design, obs = synthesis.default_design(plant, (lo, hi))
+    design, obs = synthesis.default_design(plant, (lo, hi), bound)
     diag = synthesis.diagnose_paper_lmi(plant, obs.L, [lo, hi]) if args.paper_lmi else None
     if args.json:
         doc: dict[str, Any] = dict(design.to_json())
@@ -137,6 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--paper-lmi", action="store_true", help="also diagnose Theorem 2's LMI as printed")
     s.add_argument("--lambda-lo", type=float, default=0.1, metavar="X", help="lower end of lambda (0.1)")
     s.add_argument("--lambda-hi", type=float, default=5.5, metavar="Y", help="upper end of lambda (5.5)")
+    s.add_argument("--decay-rate", type=float, default=None, metavar="R",
+                   help="gain bound: closed-loop decay rate > R 1/s (default 0.1)")
+    s.add_argument("--max-rate", type=float, default=None, metavar="R",
+                   help="gain bound: closed-loop poles within R rad/s (default 24); a wider lambda "
+                        "interval needs a slower decay and/or a faster bound")
     s.set_defaults(func=_cmd_synth)
 
     o = sub.add_parser("offline", help="offline numerical simulation (section IV)")
@@ -161,10 +173,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse: --help (0) or usage error (2)
         return int(exc.code) if isinstance(exc.code, int) else 2
     try:
-        return int(args.func(args))
+        rc = int(args.func(args))
+        sys.stdout.flush()  # inside the try: a closed pipe surfaces here, not at interpreter exit
+        return rc
     except KeyboardInterrupt:
         _err("interrupted")
         return 130
+    except BrokenPipeError:  # `gcs synth | head`: the reader left; no traceback
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

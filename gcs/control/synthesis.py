@@ -871,28 +871,33 @@ def leader_reference(plant: Plant, omega_rad_s: float) -> RegulatorSolution:
 
 
 # --- defaults --------------------------------------------------------------------------------------
-_DEFAULT_CACHE: dict[tuple[bytes, tuple[float, float]], tuple[FrftcDesign, ObserverDesign]] = {}
+_DEFAULT_CACHE: dict[tuple[bytes, tuple[float, float], GainBound], tuple[FrftcDesign, ObserverDesign]] = {}
 
 
 def default_design(
-    plant: Plant | None = None, lambda_interval: tuple[float, float] = (0.1, 5.5)
+    plant: Plant | None = None,
+    lambda_interval: tuple[float, float] = (0.1, 5.5),
+    bound: GainBound | None = None,
 ) -> tuple[FrftcDesign, ObserverDesign]:
-    """Default observer (:data:`DEFAULT_OBSERVER_POLES`) and FRFTC gain (:data:`DEFAULT_GAIN_BOUND`)
-    for ``plant`` (default (38)) on ``lambda_interval``; memoized per plant and interval."""
+    """Default observer (:data:`DEFAULT_OBSERVER_POLES`) and FRFTC gain (``bound``, default
+    :data:`DEFAULT_GAIN_BOUND`) for ``plant`` (default (38)) on ``lambda_interval``; memoized per
+    plant, interval and bound."""
     plant = paper_plant() if plant is None else _check_plant(plant)
     lo, hi = _check_interval(lambda_interval)
+    bound = DEFAULT_GAIN_BOUND if bound is None else bound
     key = (
         b"".join(
             np.ascontiguousarray(M).tobytes() + str(M.shape).encode()
             for M in (plant.A, plant.B, plant.C, plant.D)
         ),
         (lo, hi),
+        bound,
     )
     hit = _DEFAULT_CACHE.get(key)
     if hit is not None:
         return hit
     check_assumption1(plant)
     obs = observer_gain(plant)
-    design = synthesize_frftc(plant, obs.L, (lo, hi))
+    design = synthesize_frftc(plant, obs.L, (lo, hi), bound=bound)
     _DEFAULT_CACHE[key] = (design, obs)
     return design, obs
