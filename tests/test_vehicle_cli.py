@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -144,3 +146,14 @@ def test_signing_key_formats(tmp_path: Path) -> None:
         load_key_file(f)
     rc, _, err = _run("--signing-key", str(f), *EPHEMERAL)
     assert rc == 2 and "empty" in err
+
+
+def test_closed_stdout_does_not_stop_the_fleet() -> None:
+    """`vehicle-sim ... | true`: the reader is gone; the fleet runs its duration and exits 0 quietly."""
+    proc = subprocess.run(
+        f"{sys.executable} -m vehicle_sim.cli --count 1 --base-port 0 --no-out --duration 1.0 | true;"
+        ' echo "rc=${PIPESTATUS[0]}" >&2',
+        shell=True, executable="/bin/bash", capture_output=True, text=True, timeout=60,
+    )
+    assert "Traceback" not in proc.stderr and "BrokenPipeError" not in proc.stderr, proc.stderr
+    assert "rc=0" in proc.stderr

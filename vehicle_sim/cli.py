@@ -18,6 +18,7 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -128,15 +129,23 @@ async def run_fleet(cfg: FleetConfig, key: bytes | None) -> int:
 
     def _ready(f: Fleet) -> None:
         for line in startup_lines(f):
-            print(line, flush=True)
+            _say(line)
 
     try:
         stats = await fleet.run(stop, on_ready=_ready)
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)
-    print(f"stats: {stats.summary()}", flush=True)
+    _say(f"stats: {stats.summary()}")
     return 0
+
+
+def _say(line: str) -> None:
+    """Print to stdout; a reader that went away (``| head``) must not stop the fleet."""
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
