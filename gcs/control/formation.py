@@ -1,0 +1,216 @@
+"""The live FRFTC formation controller: one control tick of the paper's loop, for real vehicles (pure).
+
+Per tick (period ``dt_s``), with the vehicles' measured positions in the model frame (origin at the
+leader circle's centre, x = north, z = east):
+
+1. the leader's reference: exosystem (9) ``v' = A1 v`` and ``x_0* = X v`` (regulator equations); the
+   leader's setpoint is that reference itself (position, velocity and the acceleration of ``U v``);
+2. the consensus law (17)/(20) ``u = (H (x) K) Phi + q1 + U vhat`` over the current graph, with
+   ``Phi_i = xhat_i - xhat_0 - h_i`` (``xhat_0`` the leader's estimate, or the reference ``X v`` when the
+   leader is lost: the "virtual leader");
+3. each follower's setpoint: the trajectory model (38) predicts under its ``u_i`` (see
+   :mod:`gcs.control.setpoint` and "The live loop" in the README): in ``reference`` mode (default) a
+   reference model ``x_r' = A x_r + B u`` per follower is integrated over the tick (exact zero-order
+   hold) and its position, velocity and acceleration are sent; in ``estimate`` mode the setpoint is the
+   follower's own estimate ``xhat_i`` with the acceleration of ``u_i``;
+4. the Luenberger observers (13) per vehicle on the measured position, fed the commanded input (the
+   GCS does not see the vehicle's actuators in model (38)'s terms: a fault at the vehicle shows up in
+   the innovation);
+5. the distributed observer of the exosystem state over the current graph.
+
+The same functions as the offline simulator: :class:`gcs.control.law.ConsensusLaw`,
+:class:`gcs.control.observers.DiscreteObserver`, :class:`gcs.control.observers.DiscreteDistributedObserver`.
+The graph and the gain can be swapped between ticks (:meth:`FormationController.set_graph`,
+:meth:`FormationController.set_gain`); a follower can be removed and re-initialised from its measured
+state (:meth:`FormationController.reset_vehicle`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from gcs.control.law import ConsensusLaw, formation_compensation
+from gcs.control.model import DimensionError, check_matrix
+from gcs.control.observers import DiscreteDistributedObserver, DiscreteObserver, zoh
+from gcs.control.setpoint import OutputMap
+
+F64 = NDArray[np.float64]
+SetpointMode = Literal["reference", "estimate"]
+
+__all__ = ["FormationController", "TickOutput", "circle_through"]
+
+
+def circle_through(pos_ne: ArrayLike, vel_ne: ArrayLike, radius_m: float) -> tuple[F64, F64]:
+    """Centre (NED north, east; m) of the leader circle on which a vehicle at ``pos_ne`` flying along
+    ``vel_ne`` already is, for the exosystem's turning sense (omega > 0 turns +x into +z: clockwise seen
+    from above), and the exosystem's initial state ``v(0) = pos - centre``.
+
+    On ``v' = A1 v`` the velocity at ``r`` is ``omega (-r_z, r_x)``, so ``r = R (d_z, -d_x)`` for the
+    unit direction ``d`` of the velocity.
+    """
+    p = np.asarray(pos_ne, dtype=float)
+    d = np.asarray(vel_ne, dtype=float)
+    speed = float(np.hypot(d[0], d[1]))
+    if not (speed > 1e-6 and np.all(np.isfinite(p))):
+        raise ValueError(f"circle_through needs a finite position and a moving vehicle, got {p}, {d}")
+    if not radius_m > 0:
+        raise ValueError(f"radius_m must be > 0, got {radius_m}")
+    d = d / speed
+    r = float(radius_m) * np.array([d[1], -d[0]])
+    return p - r, r
+
+
+@dataclass(frozen=True, eq=False)
+class TickOutput:
+    """One tick's result, leader first (index 0), followers 1..N; model frame."""
+
+    u: F64  # (V, 2) model input: the leader's reference input U v, the followers' law output
+    sp_pos: F64  # (V, 2) setpoint position, m
+    sp_vel: F64  # (V, 2) setpoint velocity, m/s
+    sp_acc: F64  # (V, 2) setpoint acceleration (feedforward), m/s^2
+    error: F64  # (V, 2) formation error from the measured positions, m
+    slot: F64  # (V, 2) where the formation wants each vehicle (leader: the reference), m
+
+
+class FormationController:
+    """Observers, law and setpoint map of the live loop (mutable state, pure numpy; see module doc).
+
+    ``h`` (N, n) formation vectors, ``H`` (N, N) = L + Delta of the current graph (an isolated follower has
+    a zero row and column), ``K`` (m, n), ``L`` (n, p) observer gain, ``X``/``U`` the leader's regulator
+    solution, ``A1`` the exosystem matrix.
+    """
+
+    def __init__(
+        self,
+        plant: Any,
+        *,
+        K: ArrayLike,
+        L: ArrayLike,
+        X: ArrayLike,
+        U: ArrayLike,
+        A1: ArrayLike,
+        h: ArrayLike,
+        H: ArrayLike,
+        dt_s: float,
+        do_gain: float = 2.0,
+        setpoint_mode: SetpointMode = "reference",
+    ) -> None:
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        if setpoint_mode not in ("reference", "estimate"):
+            raise ValueError(f"setpoint_mode must be 'reference' or 'estimate', got {setpoint_mode!r}")
+        self.plant = plant
+        a = np.asarray(plant.A, dtype=float)
+        b = np.asarray(plant.B, dtype=float)
+        n, m = b.shape
+        self.n, self.m = n, m
+        self.h = check_matrix("h", h, (np.asarray(h).shape[0], n))
+        self.N = int(self.h.shape[0])
+        self.dt = float(dt_s)
+        self.X = check_matrix("X", X, (n, 2))
+        self.U = check_matrix("U", U, (m, 2))
+        self.A1 = check_matrix("A1", A1, (2, 2))
+        self.do_gain = float(do_gain)
+        self.setpoint_mode: SetpointMode = setpoint_mode
+        self.out = OutputMap.from_plant(plant)
+        self.observer = DiscreteObserver.from_plant(plant, L, dt_s)
+        self.Ad, self.Bd = zoh(a, b, dt_s)
+        self.EA = np.asarray(scipy.linalg.expm(self.A1 * dt_s))
+        # feedforward at mid-step (as the offline simulator): removes the hold's half-step lag
+        self._ff_half = np.asarray(scipy.linalg.expm(self.A1 * dt_s / 2.0))
+        self.law = ConsensusLaw.build(plant, K, self.U)
+        self.q1 = formation_compensation(a, self.law.Bhat, self.h)
+        self.H = self._check_graph(H)
+        self.dobs = DiscreteDistributedObserver.build(self.A1, self.H, self.do_gain, dt_s)
+        V = self.N + 1
+        self.v = np.zeros(2)
+        self.vhat = np.zeros((self.N, 2))
+        self.xhat = np.zeros((V, n))
+        self.xref = np.zeros((V, n))
+        self.virtual_leader = False
+        self.k = 0
+
+    # ------------------------------------------------------------------------------ set-up
+    def _check_graph(self, H: ArrayLike) -> F64:
+        hm = check_matrix("H", H, (self.N, self.N))
+        if not np.allclose(hm, hm.T, atol=1e-12):
+            raise DimensionError("H must be symmetric (undirected follower graph)")
+        return hm
+
+    def start(self, pos: ArrayLike, vel: ArrayLike, v0: ArrayLike) -> None:
+        """Initialise from the measured positions/velocities (V, 2) and the exosystem state ``v0`` (2,):
+        observers and reference models start at the measured states, the distributed observers exact."""
+        x = self.out.state(np.asarray(pos, dtype=float), np.asarray(vel, dtype=float))
+        if x.shape != (self.N + 1, self.n):
+            raise DimensionError(f"pos/vel: expected {self.N + 1} vehicles, got shape {x.shape}")
+        self.v = np.array(v0, dtype=float).reshape(2)
+        self.vhat = np.tile(self.v, (self.N, 1))
+        self.xhat = x.copy()
+        self.xref = x.copy()
+        self.k = 0
+
+    def set_graph(self, H: ArrayLike) -> None:
+        """Swap the graph between ticks (a topology decision)."""
+        hm = self._check_graph(H)
+        self.H = hm
+        self.dobs = DiscreteDistributedObserver.build(self.A1, hm, self.do_gain, self.dt)
+
+    def set_gain(self, K: ArrayLike) -> None:
+        """Swap the feedback gain between ticks (a new certified design)."""
+        self.law = ConsensusLaw.build(self.plant, K, self.U)
+
+    def reset_vehicle(self, i: int, pos: ArrayLike, vel: ArrayLike) -> None:
+        """Re-initialise vehicle ``i`` (0 = leader) from its measured state (a rejoin)."""
+        x = self.out.state(np.asarray(pos, dtype=float), np.asarray(vel, dtype=float))
+        self.xhat[i] = x
+        self.xref[i] = x
+        if i > 0:
+            self.vhat[i - 1] = self.v
+
+    def reference_state(self) -> F64:
+        """The leader's reference state ``X v`` (n,)."""
+        return np.asarray(self.X @ self.v)
+
+    # -------------------------------------------------------------------------------- tick
+    def step(self, pos: ArrayLike, valid: ArrayLike) -> TickOutput:
+        """One tick: measured positions (V, 2) at this tick's time (m, model frame), ``valid`` (V,) True
+        where the sample is fresh (a lost vehicle's observer predicts without correction)."""
+        y = np.asarray(pos, dtype=float)
+        ok = np.asarray(valid, dtype=bool)
+        out = self.out
+        v = self.v
+        x_ref0 = self.X @ v
+        ff = self.U @ (self._ff_half @ v)
+        # followers: the consensus law over the current graph
+        xh0 = x_ref0 if self.virtual_leader else self.xhat[0]
+        vh_ff = self.vhat @ self._ff_half.T
+        u_f = self.law(self.H, self.xhat[1:], xh0, self.h, vh_ff, q1=self.q1)
+        u = np.vstack([ff[None, :], u_f])
+        base = self.xref if self.setpoint_mode == "reference" else self.xhat
+        base = base.copy()
+        base[0] = x_ref0
+        sp_pos = out.position(base)
+        sp_vel = out.velocity(base)
+        sp_acc = out.acceleration(base, u)
+        slot = np.empty_like(sp_pos)
+        slot[0] = out.position(x_ref0)
+        slot[1:] = y[0] + out.position(self.h)
+        error = y - slot
+        error[1:] = y[1:] - y[0] - out.position(self.h)
+        # advance: reference models, observers, exosystem and distributed observer
+        self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
+        self.xref[0] = self.X @ (self.EA @ v)
+        self.xhat = self._observe(self.xhat, u, y, ok)
+        self.vhat, self.v = self.dobs.step(self.vhat, v)
+        self.k += 1
+        return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot)
+
+    def _observe(self, xhat: F64, u: F64, y: F64, ok: F64) -> F64:
+        corrected = self.observer.step(xhat, u, y)
+        predicted = xhat @ self.Ad.T + u @ self.Bd.T
+        return np.where(ok[:, None], corrected, predicted)
