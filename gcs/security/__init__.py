@@ -1,0 +1,51 @@
+"""The paper's Fig. 15 formation security schema as a pure state machine (no I/O, time injected).
+
+* :mod:`.types`: inputs (:class:`VehicleObs`, :class:`TickObs`), actions, :class:`Decision`;
+* :mod:`.config`: :class:`SecurityConfig`;
+* :mod:`.rewiring`: the graph with nodes removed and rewired (``bridge`` / ``nearest``), coverage;
+* :mod:`.schema`: :class:`SecuritySchema`, called once per control tick.
+"""
+
+from .config import SecurityConfig
+from .rewiring import RULES, Rewired, covered, covering_interval, rewire, same_graph, sparser
+from .schema import SecuritySchema
+from .types import (
+    Action,
+    CommandMode,
+    Decision,
+    DecisionKind,
+    Reset,
+    Resynthesize,
+    SecurityCommandError,
+    SecurityConfigError,
+    SecurityInputError,
+    Status,
+    TickObs,
+    UseVirtualLeader,
+    VehicleObs,
+)
+
+__all__ = [
+    "RULES",
+    "Action",
+    "CommandMode",
+    "Decision",
+    "DecisionKind",
+    "Reset",
+    "Resynthesize",
+    "Rewired",
+    "SecurityCommandError",
+    "SecurityConfig",
+    "SecurityConfigError",
+    "SecurityInputError",
+    "SecuritySchema",
+    "Status",
+    "TickObs",
+    "UseVirtualLeader",
+    "VehicleObs",
+    "covered",
+    "covering_interval",
+    "rewire",
+    "same_graph",
+    "sparser",
+]
