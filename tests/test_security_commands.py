@@ -130,6 +130,13 @@ def test_bad_time_raises_and_changes_nothing(t: object) -> None:
     assert snapshot(s) == before
 
 
+def test_a_bool_is_not_a_time() -> None:
+    s = make(line(4))
+    with pytest.raises(SecurityInputError, match="t_s: expected a number"):
+        s.isolate(True, 3)  # type: ignore[arg-type]
+    assert s.status(3) is Status.ACTIVE
+
+
 def test_tick_backwards_in_time_is_refused() -> None:
     s = prepared()
     with pytest.raises(SecurityInputError, match="earlier than"):

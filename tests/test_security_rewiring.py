@@ -139,7 +139,8 @@ def test_bad_rule_and_node_are_rejected() -> None:
 
 # ---------------------------------------------------------------------------------- coverage
 def test_covered_with_tolerance_and_empty_spectrum() -> None:
-    assert covered(full(4).eigenvalues(), (1.0, 5.0))       # 0.9999999999999998 counts as 1
+    assert covered(full(4).eigenvalues(), (1.0, 5.0))
+    assert covered([1.0 - 1e-12, 5.0 + 1e-12], (1.0, 5.0))  # round-off at the ends counts as inside
     assert not covered([0.09], (0.1, 5.5))
     assert not covered([5.6], (0.1, 5.5))
     assert covered([], (0.1, 5.5))
@@ -189,6 +190,28 @@ def test_property_rewire_is_valid_for_any_removed_set(data: st.DataObject) -> No
         assert {p for p in base.pinned if p not in removed} <= set(t.pinned)
         ev = t.eigenvalues()
         assert ev.size == base.n - len(removed) and (ev.size == 0 or ev[0] > 1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_property_nearest_adds_one_link_per_cut_off_component(data: st.DataObject) -> None:
+    """The nearest rule adds exactly one edge or pin per component the removal cut off."""
+    base = data.draw(valid_graphs())
+    removed = data.draw(st.lists(st.integers(1, base.n), unique=True, max_size=base.n))
+    cut = Topology(n=base.n, edges=tuple(e for e in base.edges if not set(e) & set(removed)),
+                   pinned=tuple(p for p in base.pinned if p not in removed), isolated=frozenset(removed))
+    orphans = set(cut.unreachable())
+    components = 0
+    while orphans:  # count the connected components among the cut-off followers
+        components += 1
+        todo = [min(orphans)]
+        while todo:
+            u = todo.pop()
+            if u in orphans:
+                orphans.discard(u)
+                todo += [w for w in cut.neighbours(u) if w in orphans]
+    r = rewire(base, removed, "nearest")
+    assert len(r.added_edges) + len(r.added_pins) == components
 
 
 @settings(max_examples=200, deadline=None)

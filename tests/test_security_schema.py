@@ -232,7 +232,7 @@ def test_isolated_follower_stays_out_until_an_operator_rejoin() -> None:
     s = make(line(4), arm_after_s=0.0)
     run(s, stream(fleet(s), 0.0, 1.0, entries=lambda t: {5: 1000.0}))
     assert s.status(5) is Status.ISOLATED
-    ds = run(s, stream(fleet(s), 1.0, 30.0, down=lambda t: [5] if t % 2 < 1 else []))
+    ds = run(s, stream(fleet(s), 1.0, 30.0, down=lambda t: [5] if t < 2 else []))  # down, then up 28 s
     assert ds == [] and s.status(5) is Status.ISOLATED
 
 
