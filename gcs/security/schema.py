@@ -56,8 +56,10 @@ _K = DecisionKind
 class SecuritySchema:
     """State: the base graph, the applied graph (base minus the removed followers, rewired), each
     follower's :class:`Status`, the certified interval, a pending re-synthesis, the virtual-leader
-    flag and the epoch. Per tick O(n) with no allocation when nothing changes; a decision costs a
-    rewiring (O(n + e)) and one symmetric eigendecomposition."""
+    flag and the epoch. A quiet tick is one O(n) pass over the followers (no allocation beyond two
+    empty lists); a decision costs a rewiring (O(n + e)), a new Topology and one symmetric
+    eigendecomposition. A configured vehicle absent from a tick counts as link down, from the very
+    first tick on: feed the schema once the link layer has had its chance to hear the fleet."""
 
     def __init__(self, config: SecurityConfig) -> None:
         if not isinstance(config, SecurityConfig):
