@@ -4,8 +4,9 @@
   under the threshold, armed and out of holdoff so the ACE rule is evaluated), per number of
   followers (5 and 100), median over repetitions, us;
 * ``security_decision_ms``: the tick that loses one follower's link, on 100 followers: rewiring,
-  the new Topology, its eigendecomposition and the decision. ``line`` (the middle node, bridged;
-  its spectrum leaves the interval, so a Resynthesize is built too) and ``full`` (4950 edges).
+  the new Topology, its eigendecomposition and the decision, median of repetitions, ms. ``line``
+  (the middle node, bridged; on 100 its spectrum leaves the interval, so a Resynthesize is built too)
+  and ``full`` (4950 edges on 100); also on 4 followers (the paper's 5-vehicle formation).
 """
 
 from __future__ import annotations
@@ -60,7 +61,10 @@ def _decision_ms(base_fn: Any, n: int = 100, reps: int = 15) -> float:
 def run() -> dict[str, Any]:
     return {
         "security_tick_us": {"5": _tick_us(5, 20_000), "100": _tick_us(100, 5_000)},
-        "security_decision_ms": {"line_100": _decision_ms(line), "full_100": _decision_ms(full)},
+        "security_decision_ms": {
+            "line_4": _decision_ms(line, 4, 51), "full_4": _decision_ms(full, 4, 51),
+            "line_100": _decision_ms(line), "full_100": _decision_ms(full),
+        },
     }
 
 
