@@ -3,7 +3,9 @@
 Pure (stdlib only, no pymavlink): the pure cores (vehicle autopilot, faults, params, vehicle; the
 GCS control core) import this module; :mod:`protocol.mavlink` re-exports it next to the codec.
 
-* Ids and ArduPlane custom mode numbers (:class:`PlaneMode`).
+* Ids and ArduPlane custom mode numbers (:class:`PlaneMode`), HEARTBEAT.base_mode as ArduPlane
+  computes it (:func:`base_mode_for`), REQUEST_DATA_STREAM groups (:data:`DATA_STREAM_GROUPS`); the
+  numeric MAVLink ids are defined here (a test checks each against pymavlink's dialect).
 * ``SET_POSITION_TARGET_LOCAL_NED`` type masks.
 * Frames: the paper's horizontal state ``(x, z, psi_V)`` <-> NED, and local NED <-> global (lat, lon).
 * Parameter names (ArduPlane names where ArduPlane has the parameter, ``SIM_*`` for fault injection).
@@ -32,14 +34,49 @@ __all__ = [
     "AIRSPEED_CRUISE",
     "AIRSPEED_MAX",
     "AIRSPEED_MIN",
+    "DATA_STREAM_GROUPS",
     "DEFAULT_HOME",
     "EARTH_RADIUS_M",
     "FS_GCS_ENABL",
     "FS_LONG_ACTN",
     "FS_LONG_TIMEOUT",
     "GCS_SYSID_DEFAULT",
+    "GUIDED_LIKE_MODES",
     "GUID_TIMEOUT",
+    "MANUAL_LIKE_MODES",
+    "MAV_DATA_STREAM_ALL",
+    "MAV_DATA_STREAM_EXTENDED_STATUS",
+    "MAV_DATA_STREAM_EXTRA1",
+    "MAV_DATA_STREAM_EXTRA2",
+    "MAV_DATA_STREAM_EXTRA3",
+    "MAV_DATA_STREAM_POSITION",
+    "MAV_DATA_STREAM_RAW_CONTROLLER",
+    "MAV_DATA_STREAM_RAW_SENSORS",
+    "MAV_DATA_STREAM_RC_CHANNELS",
     "MAV_GCS_SYSID",
+    "MAV_MODE_FLAG_AUTO_ENABLED",
+    "MAV_MODE_FLAG_CUSTOM_MODE_ENABLED",
+    "MAV_MODE_FLAG_GUIDED_ENABLED",
+    "MAV_MODE_FLAG_HIL_ENABLED",
+    "MAV_MODE_FLAG_MANUAL_INPUT_ENABLED",
+    "MAV_MODE_FLAG_SAFETY_ARMED",
+    "MAV_MODE_FLAG_STABILIZE_ENABLED",
+    "MAV_MODE_FLAG_TEST_ENABLED",
+    "MSG_ID_ATTITUDE",
+    "MSG_ID_AUTOPILOT_VERSION",
+    "MSG_ID_EXTENDED_SYS_STATE",
+    "MSG_ID_GLOBAL_POSITION_INT",
+    "MSG_ID_GPS_RAW_INT",
+    "MSG_ID_HEARTBEAT",
+    "MSG_ID_HOME_POSITION",
+    "MSG_ID_LOCAL_POSITION_NED",
+    "MSG_ID_NAMED_VALUE_FLOAT",
+    "MSG_ID_POSITION_TARGET_LOCAL_NED",
+    "MSG_ID_SET_MODE",
+    "MSG_ID_SET_POSITION_TARGET_LOCAL_NED",
+    "MSG_ID_SYSTEM_TIME",
+    "MSG_ID_SYS_STATUS",
+    "MSG_ID_VFR_HUD",
     "SIGNING_REQUIRE",
     "SIM_FLT_MU_B",
     "SIM_FLT_MU_P",
@@ -61,6 +98,7 @@ __all__ = [
     "Home",
     "PlaneMode",
     "PositionTargetTypemask",
+    "base_mode_for",
     "deg_to_e7",
     "e7_to_deg",
     "global_to_ned",
@@ -85,6 +123,25 @@ __all__ = [
 GCS_SYSID_DEFAULT = 255
 #: Component id of every simulated vehicle (MAV_COMP_ID_AUTOPILOT1).
 VEHICLE_COMPID = 1
+
+# -------------------------------------------------------------------------------- message ids
+# The MAVLink message ids this project's vehicles produce or answer with (common.xml numbers).
+
+MSG_ID_HEARTBEAT = 0
+MSG_ID_SYS_STATUS = 1
+MSG_ID_SYSTEM_TIME = 2
+MSG_ID_SET_MODE = 11
+MSG_ID_GPS_RAW_INT = 24
+MSG_ID_ATTITUDE = 30
+MSG_ID_LOCAL_POSITION_NED = 32
+MSG_ID_GLOBAL_POSITION_INT = 33
+MSG_ID_VFR_HUD = 74
+MSG_ID_SET_POSITION_TARGET_LOCAL_NED = 84
+MSG_ID_POSITION_TARGET_LOCAL_NED = 85
+MSG_ID_AUTOPILOT_VERSION = 148
+MSG_ID_HOME_POSITION = 242
+MSG_ID_EXTENDED_SYS_STATE = 245
+MSG_ID_NAMED_VALUE_FLOAT = 251
 
 # ------------------------------------------------------------------------------------------- modes
 
@@ -125,6 +182,45 @@ SUPPORTED_MODES: frozenset[PlaneMode] = frozenset(
     {PlaneMode.MANUAL, PlaneMode.RTL, PlaneMode.LOITER, PlaneMode.GUIDED}
 )
 
+#: Modes in which ArduPlane sets MAV_MODE_FLAG_GUIDED_ENABLED in HEARTBEAT.base_mode (the autopilot
+#: navigates on its own: missions, RTL, loiters, guided targets).
+GUIDED_LIKE_MODES: frozenset[PlaneMode] = frozenset(
+    {PlaneMode.AUTO, PlaneMode.RTL, PlaneMode.LOITER, PlaneMode.GUIDED, PlaneMode.CIRCLE, PlaneMode.TAKEOFF,
+     PlaneMode.AVOID_ADSB}
+)
+#: Modes in which ArduPlane sets MAV_MODE_FLAG_MANUAL_INPUT_ENABLED (STABILIZE_ENABLED otherwise).
+MANUAL_LIKE_MODES: frozenset[PlaneMode] = frozenset({PlaneMode.MANUAL, PlaneMode.TRAINING, PlaneMode.ACRO})
+
+# MAV_MODE_FLAG bits of HEARTBEAT.base_mode.
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_TEST_ENABLED = 2
+MAV_MODE_FLAG_AUTO_ENABLED = 4
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_HIL_ENABLED = 32
+MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+
+def base_mode_for(mode: int, armed: bool) -> int:
+    """HEARTBEAT.base_mode the way ArduPlane computes it: custom mode enabled, manual input or
+    stabilize, guided for the navigating modes, safety armed when armed."""
+    bm = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    try:
+        m: PlaneMode | None = PlaneMode(int(mode))
+    except ValueError:
+        m = None
+    if m in MANUAL_LIKE_MODES:
+        bm |= MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    else:
+        bm |= MAV_MODE_FLAG_STABILIZE_ENABLED
+    if m in GUIDED_LIKE_MODES:
+        bm |= MAV_MODE_FLAG_GUIDED_ENABLED
+    if armed:
+        bm |= MAV_MODE_FLAG_SAFETY_ARMED
+    return bm
+
+
 _MODE_ALIASES = {"FLY_BY_WIRE_A": PlaneMode.FBWA, "FLY_BY_WIRE_B": PlaneMode.FBWB,
                  "INITIALIZING": PlaneMode.INITIALISING, "LOITER_ALT_QLAND": PlaneMode.LOITERALTQLAND}
 
@@ -146,6 +242,34 @@ def mode_from_name(s: str) -> PlaneMode:
         return _MODE_ALIASES[key]
     raise ValueError(f"unknown ArduPlane mode {s!r}; known: {', '.join(PlaneMode.__members__)}")
 
+
+# ----------------------------------------------------------------------- REQUEST_DATA_STREAM groups
+
+MAV_DATA_STREAM_ALL = 0
+MAV_DATA_STREAM_RAW_SENSORS = 1
+MAV_DATA_STREAM_EXTENDED_STATUS = 2
+MAV_DATA_STREAM_RC_CHANNELS = 3
+MAV_DATA_STREAM_RAW_CONTROLLER = 4
+MAV_DATA_STREAM_POSITION = 6
+MAV_DATA_STREAM_EXTRA1 = 10
+MAV_DATA_STREAM_EXTRA2 = 11
+MAV_DATA_STREAM_EXTRA3 = 12
+
+#: REQUEST_DATA_STREAM groups (message ids) as ArduPlane maps them, restricted to the messages the
+#: simulated vehicles produce: GPS_RAW_INT is in ArduPilot's EXTENDED_STATUS group (SRx_EXT_STAT),
+#: EXTENDED_SYS_STATE and POSITION_TARGET_LOCAL_NED with it; ALL is every message of the others.
+DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    MAV_DATA_STREAM_RAW_SENSORS: (),
+    MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_ID_SYS_STATUS, MSG_ID_GPS_RAW_INT, MSG_ID_POSITION_TARGET_LOCAL_NED,
+                                      MSG_ID_EXTENDED_SYS_STATE),
+    MAV_DATA_STREAM_RC_CHANNELS: (),
+    MAV_DATA_STREAM_RAW_CONTROLLER: (),
+    MAV_DATA_STREAM_POSITION: (MSG_ID_GLOBAL_POSITION_INT, MSG_ID_LOCAL_POSITION_NED),
+    MAV_DATA_STREAM_EXTRA1: (MSG_ID_ATTITUDE,),
+    MAV_DATA_STREAM_EXTRA2: (MSG_ID_VFR_HUD,),
+    MAV_DATA_STREAM_EXTRA3: (MSG_ID_SYSTEM_TIME,),
+}
+DATA_STREAM_GROUPS[MAV_DATA_STREAM_ALL] = tuple(sorted({m for g in DATA_STREAM_GROUPS.values() for m in g}))
 
 # -------------------------------------------------------------------------------------- type masks
 

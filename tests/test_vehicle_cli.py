@@ -12,10 +12,10 @@ from typing import Any
 
 import pytest
 
+from protocol.link.signing import SigningKeyError, key_from_passphrase, load_key_file, parse_key
 from protocol.mavlink import mavlink2 as ml
 from tests.conftest import REPO, FleetProcess, control
 from vehicle_sim.config import ConfigError, build_config, load_fleet_file
-from vehicle_sim.signing import SigningKeyError, key_from_passphrase, load_key_file, parse_key
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -767,7 +767,7 @@ def test_signing_rejects_unsigned_and_accepts_signed(fleet_factory: Any, client_
     _, hb = signed.wait_for(_hb_from(1), timeout=3)
     buf = bytes(hb.get_msgbuf())
     assert buf[2] & ml.MAVLINK_IFLAG_SIGNED
-    from vehicle_sim.signing import SigningPolicy, Verdict
+    from protocol.link.signing import SigningPolicy, Verdict
     assert SigningPolicy(key).check(hb) is Verdict.SIGNED_OK
 
     def sp(c: MavClient) -> None:

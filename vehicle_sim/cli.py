@@ -25,9 +25,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from protocol.link.signing import SigningKeyError, key_file_is_private, load_key_file
 from vehicle_sim.config import ConfigError, FleetConfig, build_config, read_fleet_file
 from vehicle_sim.endpoint import Fleet, FleetError
-from vehicle_sim.signing import SigningKeyError, key_file_is_private, load_key_file
 
 PROG = "vehicle-sim"
 EXIT_USAGE = 2

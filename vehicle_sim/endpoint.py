@@ -59,9 +59,10 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from protocol import mavlink as pm
+from protocol.link.encoder import Encoder
+from protocol.link.signing import SigningPolicy, Verdict
 from protocol.mavlink import mavlink2 as ml
 from vehicle_sim.params import ParamError, ParamStore
-from vehicle_sim.signing import SigningPolicy, Verdict, refresh_outgoing_timestamp
 
 __all__ = [
     "DATA_STREAM_GROUPS",
@@ -1221,7 +1222,7 @@ class VehicleLink:
             self._pump_params()
 
     def _send_due_streams(self, t: float, eps: float) -> None:
-        refresh_outgoing_timestamp(self.tx, self.wall_clock())
+        Encoder(self.tx).refresh_timestamp(self.wall_clock())
         tel = None
         out: dict[Addr, list[bytes]] | None = {} if self.coalesce else None
         inf = math.inf

@@ -1,4 +1,7 @@
-"""MAVLink 2 signing for the simulated vehicles: key files, outgoing signing, inbound policy.
+"""MAVLink 2 signing for both sides (vehicles and ground station): key files and the inbound policy.
+
+Outgoing frames are signed by the codec (:func:`protocol.mavlink.make_codec` with the key;
+:meth:`protocol.link.encoder.Encoder.refresh_timestamp` keeps its timestamp at the wall clock).
 
 Key file formats accepted by :func:`load_key_file` (checked in this order):
 
@@ -12,7 +15,7 @@ Key file formats accepted by :func:`load_key_file` (checked in this order):
 
 An all-zero key is refused (MAVLink uses it to mean "signing off").
 
-Inbound policy (:class:`SigningPolicy`): with a key configured, the vehicle signs every frame it
+Inbound policy (:class:`SigningPolicy`): with a key configured, an endpoint signs every frame it
 sends and verifies every signed frame it receives *itself* (the pymavlink parser used for input
 holds no key). A frame with a wrong signature or a replayed timestamp is dropped whatever its
 type. Unsigned frames are dropped if they could change the vehicle's state --
@@ -28,7 +31,9 @@ Replay protection follows the MAVLink signing spec: the 48-bit timestamp (10 us 
 2015-01-01 00:00:00 UTC) must grow per (link id, sysid, compid) stream; a new stream is accepted
 if it is no more than one minute behind our own clock. Unlike pymavlink's built-in check, the
 stream's timestamp is only advanced after the signature verified, so a forged frame cannot
-block a genuine stream.
+block a genuine stream. The last timestamps live in a :class:`ReplayRecord`; each
+:class:`SigningPolicy` has its own unless one is passed in (several policies, e.g. the vehicles of
+one fleet process, can share one record).
 """
 
 from __future__ import annotations
@@ -43,9 +48,25 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from protocol.mavlink import mavlink2, signing_timestamp
+
+__all__ = [
+    "KEY_LEN",
+    "NEW_STREAM_MAX_LAG_TICKS",
+    "PROTECTED_MSG_IDS",
+    "SIGNATURE_BLOCK_LEN",
+    "TICKS_PER_S",
+    "ReplayRecord",
+    "SigningKeyError",
+    "SigningPolicy",
+    "Stream",
+    "Verdict",
+    "key_file_is_private",
+    "key_from_passphrase",
+    "load_key_file",
+    "parse_key",
+]
 
 KEY_LEN = 32
 SIGNATURE_BLOCK_LEN = 13  # link_id (1) + timestamp (6) + signature (6)
@@ -127,25 +148,9 @@ def key_file_is_private(path: str | os.PathLike[str]) -> bool:
     return not (mode & (stat.S_IRGRP | stat.S_IROTH))
 
 
-def enable_outgoing_signing(mav: Any, key: bytes, link_id: int, unix_time_s: float) -> None:
-    """Make a pymavlink codec sign every frame it packs, starting at the current time."""
-    mav.signing.secret_key = key
-    mav.signing.link_id = link_id & 0xFF
-    mav.signing.sign_outgoing = True
-    mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp(unix_time_s))
-
-
-def refresh_outgoing_timestamp(mav: Any, unix_time_s: float) -> None:
-    """Keep the signing timestamp at least at the wall clock.
-
-    pymavlink only increments it by one tick per frame, which falls behind real time; a
-    receiver that starts later would then reject our stream as more than a minute old.
-    """
-    if mav.signing.sign_outgoing:
-        mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp(unix_time_s))
-
-
 class Verdict(enum.Enum):
+    """What :meth:`SigningPolicy.check` decided about one frame."""
+
     UNSIGNED_ACCEPTED = "unsigned_accepted"
     UNSIGNED_REJECTED = "unsigned_rejected"
     SIGNED_OK = "signed_ok"
@@ -157,48 +162,68 @@ class Verdict(enum.Enum):
         return self in (Verdict.UNSIGNED_ACCEPTED, Verdict.SIGNED_OK)
 
 
-@dataclass
-class SigningStats:
-    signed_ok: int = 0
-    unsigned_accepted: int = 0
-    unsigned_rejected: int = 0
-    bad_signature: int = 0
-    replay: int = 0
+#: A signing stream: (link id, source sysid, source compid).
+Stream = tuple[int, int, int]
 
-    def count(self, verdict: Verdict) -> None:
-        name = verdict.value
-        setattr(self, name, getattr(self, name) + 1)
+
+class ReplayRecord:
+    """The last accepted signing timestamp per stream (link id, sysid, compid).
+
+    :meth:`accept` applies the spec's rule and advances the record; one record may be shared by
+    several :class:`SigningPolicy` objects so that a frame accepted by one of them is a replay for
+    all (one record per fleet process, say). Memory: one entry per stream seen with a valid
+    signature (the key holders only).
+    """
+
+    __slots__ = ("_last",)
+
+    def __init__(self) -> None:
+        self._last: dict[Stream, int] = {}
+
+    def __len__(self) -> int:
+        return len(self._last)
+
+    def last(self, stream: Stream) -> int | None:
+        """The last accepted timestamp of ``stream`` (10 us ticks), None for a new stream."""
+        return self._last.get(stream)
+
+    def accept(self, stream: Stream, timestamp: int, now_ticks: int) -> bool:
+        """True (and the record advanced) when ``timestamp`` is fresh for ``stream``: above the last
+        accepted one, or for a new stream at most a minute behind ``now_ticks`` (our clock)."""
+        last = self._last.get(stream)
+        if last is None:
+            if timestamp + NEW_STREAM_MAX_LAG_TICKS < now_ticks:
+                return False
+        elif timestamp <= last:
+            return False
+        self._last[stream] = timestamp
+        return True
 
 
 @dataclass
 class SigningPolicy:
     """Verifies inbound frames against one key; see the module docstring for the rules.
 
-    ``wall_clock`` returns Unix time in seconds (injected for tests).
+    ``wall_clock`` returns Unix time in seconds (injected for tests); ``replay`` is the record of
+    accepted timestamps (a new one per policy unless given).
     """
 
     key: bytes
     strict: bool = False
     protected: frozenset[int] = PROTECTED_MSG_IDS
     wall_clock: Callable[[], float] = time.time
-    stats: SigningStats = field(default_factory=SigningStats)
-    _streams: dict[tuple[int, int, int], int] = field(default_factory=dict, repr=False)
+    replay: ReplayRecord = field(default_factory=ReplayRecord, repr=False)
 
     def __post_init__(self) -> None:
         if len(self.key) != KEY_LEN:
             raise SigningKeyError(f"signing key must be {KEY_LEN} bytes, got {len(self.key)}")
 
-    def check(self, msg: Any, require: bool = True) -> Verdict:
+    def check(self, msg: mavlink2.MAVLink_message, require: bool = True) -> Verdict:
         """Verdict for one decoded pymavlink message (uses its raw frame ``get_msgbuf()``).
 
         ``require=False`` (the vehicle's ``SIGNING_REQUIRE=0``) accepts unsigned frames of every
         type; a wrong signature or a replay is rejected whatever ``require`` says.
         """
-        verdict = self._verdict(msg, require)
-        self.stats.count(verdict)
-        return verdict
-
-    def _verdict(self, msg: Any, require: bool) -> Verdict:
         buf = bytes(msg.get_msgbuf())
         signed = (
             len(buf) > SIGNATURE_BLOCK_LEN + 12
@@ -216,11 +241,6 @@ class SigningPolicy:
         if not hmac.compare_digest(expected, buf[-6:]):
             return Verdict.BAD_SIGNATURE
         stream = (link_id, msg.get_srcSystem(), msg.get_srcComponent())
-        last = self._streams.get(stream)
-        if last is None:
-            if ts + NEW_STREAM_MAX_LAG_TICKS < signing_timestamp(self.wall_clock()):
-                return Verdict.REPLAY
-        elif ts <= last:
+        if not self.replay.accept(stream, ts, signing_timestamp(self.wall_clock())):
             return Verdict.REPLAY
-        self._streams[stream] = ts
         return Verdict.SIGNED_OK
