@@ -23,6 +23,7 @@ from typing import Any
 
 import pytest
 
+from protocol.link import DatagramParser, Encoder
 from protocol.mavlink import make_codec
 from protocol.mavlink import mavlink2 as ml
 
@@ -35,8 +36,10 @@ CONTROL_RE = re.compile(r"^control: udp ([\d.]+):(\d+)$")
 class MavClient:
     """A GCS-side MAVLink 2 client: a plain UDP socket on 127.0.0.1:0 plus a pymavlink codec.
 
-    A background thread receives and records ``(local_monotonic_time, msg)``; tests wait on
-    predicates with timeouts. ``signing_key`` signs what the client sends.
+    A background thread receives and records ``(local_monotonic_time, msg)`` for every well-formed
+    MAVLink 2 message (:class:`protocol.link.DatagramParser`; each message also gets ``src_addr``, the
+    address its datagram came from); tests wait on predicates with timeouts. ``signing_key`` signs
+    what the client sends.
     """
 
     def __init__(self, port: int, sysid: int = 255, compid: int = 190,
@@ -47,7 +50,8 @@ class MavClient:
         self.sock.bind((LOOPBACK, 0))
         self.sock.settimeout(0.1)
         self.tx = make_codec(sysid, compid, signing_key=signing_key)
-        self.rx = make_codec(sysid, compid)
+        self.encoder = Encoder(self.tx)
+        self.parser = DatagramParser(make_codec(sysid, compid))
         self.log: deque[tuple[float, Any]] = deque(maxlen=maxlen)
         self.cond = threading.Condition()
         self._stop = threading.Event()
@@ -61,26 +65,22 @@ class MavClient:
     def _recv_loop(self) -> None:
         while not self._stop.is_set():
             try:
-                data, _ = self.sock.recvfrom(65535)
+                data, addr = self.sock.recvfrom(65535)
             except TimeoutError:
                 continue
             except OSError:
                 return
             now = time.monotonic()
-            msgs = self.rx.parse_buffer(data) or []
-            self.rx.buf = bytearray()
-            self.rx.buf_index = 0
-            good = [m for m in msgs if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
-            if good:
+            msgs = self.parser.parse(data)
+            if msgs:
                 with self.cond:
-                    for m in good:
+                    for m in msgs:
+                        m.src_addr = addr
                         self.log.append((now, m))
                     self.cond.notify_all()
 
     def send(self, msg: Any, addr: tuple[str, int] | None = None) -> None:
-        buf = msg.pack(self.tx)
-        self.tx.seq = (self.tx.seq + 1) % 256
-        self.sock.sendto(buf, addr or self.target)
+        self.sock.sendto(self.encoder.encode(msg), addr or self.target)
 
     def send_raw(self, data: bytes, addr: tuple[str, int] | None = None) -> None:
         self.sock.sendto(data, addr or self.target)

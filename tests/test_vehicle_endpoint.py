@@ -19,9 +19,10 @@ from typing import Any
 import pytest
 
 from protocol import mavlink as pm
+from protocol.link import DeadlineScheduler
 from protocol.mavlink import mavlink2 as ml
 from tests.conftest import LOOPBACK, MavClient, ack_for, control
-from vehicle_sim.endpoint import DeadlineScheduler, FaultSchedule, VehicleLink, vehicle_uid
+from vehicle_sim.endpoint import FaultSchedule, VehicleLink, vehicle_uid
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -861,33 +862,10 @@ def test_handler_exception_and_unknown_types_survive(fleet_factory: Any, client_
 # ------------------------------------------------------------------- routing (merged port)
 
 
-class _AddrClient(MavClient):
-    """A MavClient that also records the source address of each datagram (``msg.src_addr``)."""
-
-    def _recv_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            now = time.monotonic()
-            msgs = [m for m in self.rx.parse_buffer(data) or []
-                    if m.get_type() not in ("BAD_DATA", "UNKNOWN")]
-            self.rx.buf = bytearray()
-            self.rx.buf_index = 0
-            with self.cond:
-                for m in msgs:
-                    m.src_addr = addr
-                    self.log.append((now, m))
-                self.cond.notify_all()
-
-
 @pytest.fixture
 def merged_gcs() -> Any:
     """A GCS on the fleet's merged port: bound first, its port becomes the fleet's ``out``."""
-    c = _AddrClient(0)
+    c = MavClient(0)
     yield c
     c.close()
 

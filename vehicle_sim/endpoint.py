@@ -51,16 +51,22 @@ import hashlib
 import json
 import logging
 import math
-import socket
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 from protocol import mavlink as pm
+from protocol.ardupilot import DATA_STREAM_GROUPS, base_mode_for
 from protocol.link.encoder import Encoder
+from protocol.link.frames import DatagramParser, FrameCounters
+from protocol.link.peers import Channel, PeerTable
+from protocol.link.router import Route, route_of, target_system_of
+from protocol.link.router import Router as _Router
+from protocol.link.scheduler import DeadlineScheduler
 from protocol.link.signing import SigningPolicy, Verdict
+from protocol.link.udp import UdpBindError, UdpEndpoint, open_udp
 from protocol.mavlink import mavlink2 as ml
 from vehicle_sim.params import ParamError, ParamStore
 
@@ -120,23 +126,6 @@ STREAM_IDS: tuple[int, ...] = (
     MSG_AUTOPILOT_VERSION,
 )
 
-#: REQUEST_DATA_STREAM groups as ArduPlane maps them (restricted to the messages we produce);
-#: GPS_RAW_INT is in ArduPilot's EXTENDED_STATUS group (SRx_EXT_STAT), EXTENDED_SYS_STATE with it.
-DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
-    ml.MAV_DATA_STREAM_RAW_SENSORS: (),
-    ml.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_POSITION_TARGET_LOCAL_NED,
-                                         MSG_EXTENDED_SYS_STATE),
-    ml.MAV_DATA_STREAM_RC_CHANNELS: (),
-    ml.MAV_DATA_STREAM_RAW_CONTROLLER: (),
-    ml.MAV_DATA_STREAM_POSITION: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),
-    ml.MAV_DATA_STREAM_EXTRA1: (MSG_ATTITUDE,),
-    ml.MAV_DATA_STREAM_EXTRA2: (MSG_VFR_HUD,),
-    ml.MAV_DATA_STREAM_EXTRA3: (MSG_SYSTEM_TIME,),
-}
-DATA_STREAM_GROUPS[ml.MAV_DATA_STREAM_ALL] = tuple(
-    sorted({m for g in DATA_STREAM_GROUPS.values() for m in g})
-)
-
 #: Messages MAV_CMD_REQUEST_MESSAGE can ask for (besides the streams).
 REQUESTABLE_IDS: frozenset[int] = frozenset(STREAM_IDS)
 
@@ -190,10 +179,6 @@ _SENSORS = (
     | ml.MAV_SYS_STATUS_SENSOR_BATTERY
 )
 
-_GUIDED_LIKE = {pm.PlaneMode.AUTO, pm.PlaneMode.RTL, pm.PlaneMode.LOITER, pm.PlaneMode.GUIDED,
-                pm.PlaneMode.CIRCLE, pm.PlaneMode.TAKEOFF, pm.PlaneMode.AVOID_ADSB}
-_MANUAL_LIKE = {pm.PlaneMode.MANUAL, pm.PlaneMode.TRAINING, pm.PlaneMode.ACRO}
-
 _INT32_MAX = 2**31 - 1
 
 #: Largest coalesced telemetry datagram (bytes): below a 1500-byte MTU with IP/UDP headers.
@@ -210,7 +195,6 @@ _ENC_ATTITUDE = pm.FrameEncoder(ml.MAVLink_attitude_message)
 _ENC_VFR_HUD = pm.FrameEncoder(ml.MAVLink_vfr_hud_message)
 _ENC_GPS_RAW_INT = pm.FrameEncoder(ml.MAVLink_gps_raw_int_message)
 _ENC_EXTENDED_SYS_STATE = pm.FrameEncoder(ml.MAVLink_extended_sys_state_message)
-_HEADER_LEN_V1 = ml.HEADER_LEN_V1
 
 #: Messages we receive and deliberately do nothing with (no "unhandled" log for them).
 _IGNORED_TYPES = frozenset(
@@ -226,24 +210,6 @@ def vehicle_uid(fleet_id: str, sysid: int) -> tuple[int, list[int]]:
     d = hashlib.sha256(f"{fleet_id}:{sysid}".encode()).digest()
     uid = int.from_bytes(d[:8], "little") or 1
     return uid, list(d[8:26])
-
-
-def base_mode_for(mode: int, armed: bool) -> int:
-    """HEARTBEAT.base_mode the way ArduPlane computes it."""
-    bm = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    try:
-        m = pm.PlaneMode(int(mode))
-    except ValueError:
-        m = None
-    if m in _MANUAL_LIKE:
-        bm |= ml.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-    else:
-        bm |= ml.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if m in _GUIDED_LIKE:
-        bm |= ml.MAV_MODE_FLAG_GUIDED_ENABLED
-    if armed:
-        bm |= ml.MAV_MODE_FLAG_SAFETY_ARMED
-    return bm
 
 
 def _clamp_int(v: float, lo: int, hi: int) -> int:
@@ -263,18 +229,12 @@ def _name(raw: Any) -> str:
 
 
 @dataclass
-class EndpointStats:
-    """Per-vehicle counters (all monotonic)."""
+class EndpointStats(FrameCounters):
+    """Per-vehicle counters (all monotonic): the frame counters of its socket, then the vehicle's.
 
-    rx_datagrams: int = 0
-    rx_bytes: int = 0
-    rx_messages: int = 0
-    rx_invalid_datagrams: int = 0  # datagrams that carried no valid MAVLink 2 message
-    rx_bad_data: int = 0  # garbage runs, bad lengths, undecodable frames
-    rx_bad_crc: int = 0
-    rx_truncated: int = 0  # a frame cut short by the end of the datagram
-    rx_mavlink1: int = 0
-    rx_unknown_msgid: int = 0
+    ``rx_messages`` counts the messages accepted by the vehicle (after the signing policy, including
+    those routed to it), ``rx_invalid_datagrams`` the datagrams of which it accepted none."""
+
     rx_wrong_target: int = 0
     rx_routed_in: int = 0  # messages for this vehicle that arrived on another fleet vehicle's socket
     rx_routed_out: int = 0  # messages on this socket handed to other fleet vehicles (one per copy)
@@ -312,14 +272,8 @@ class EndpointStats:
                 f" errors={self.handler_errors + self.step_errors}")
 
 
-class Router(Protocol):
-    """What a :class:`VehicleLink` asks the fleet about messages that are not only for itself."""
-
-    def route_targeted(self, src: VehicleLink, msg: Any, addr: Addr, t: float, target: int) -> bool: ...
-
-    def fans_out(self, addr: Addr) -> bool: ...
-
-    def route_broadcast(self, src: VehicleLink, msg: Any, addr: Addr, t: float) -> None: ...
+#: What a :class:`VehicleLink` asks the fleet about messages that are not only for itself.
+Router = _Router["VehicleLink"]
 
 
 @dataclass
@@ -349,59 +303,6 @@ class FleetStats:
 
 
 # -------------------------------------------------------------------------------- scheduling
-
-
-class DeadlineScheduler:
-    """Fixed-rate step clock: step k (k = 1, 2, ...) is due at ``t0 + k * period`` and advances the
-    simulation to ``k * period``.
-
-    After each step :meth:`step_done` counts the step late when the next deadline has already
-    passed; if the loop falls more than ``max_lag_s`` behind it skips ahead (counted) instead of
-    bursting. ``clock`` is injected (monotonic seconds).
-    """
-
-    def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic,
-                 max_lag_s: float = 0.25) -> None:
-        if not (period_s > 0 and math.isfinite(period_s)):
-            raise ValueError(f"period_s must be > 0, got {period_s}")
-        self.period_s = period_s
-        self.clock = clock
-        self.max_lag_s = max_lag_s
-        self.t0 = clock()
-        self.k = 1
-        self.steps = 0
-        self.late = 0
-        self.skipped = 0
-        self.max_lag = 0.0
-
-    def restart(self) -> None:
-        """Start the grid now (before any step): set-up time is not counted against step 1."""
-        if self.steps == 0:
-            self.t0 = self.clock()
-
-    @property
-    def sim_time_s(self) -> float:
-        """Time of the step that is due next, relative to the start."""
-        return self.k * self.period_s
-
-    @property
-    def next_deadline(self) -> float:
-        return self.t0 + self.k * self.period_s
-
-    def delay(self) -> float:
-        return self.next_deadline - self.clock()
-
-    def step_done(self) -> None:
-        self.steps += 1
-        self.k += 1
-        lag = self.clock() - self.next_deadline
-        if lag > 0.0:
-            self.late += 1
-            self.max_lag = max(self.max_lag, lag)
-            if lag > self.max_lag_s:
-                skip = int(lag // self.period_s)
-                self.k += skip
-                self.skipped += skip
 
 
 @dataclass
@@ -448,22 +349,6 @@ class FaultSchedule:
     def remember(self, pair_label: str, sysid: int, previous: float) -> None:
         if pair_label.startswith("inject#"):
             self._saved[(int(pair_label[7:]), sysid)] = previous
-
-
-# ----------------------------------------------------------------------------------- channels
-
-
-@dataclass
-class Channel:
-    """A destination: a configured ``out`` or a peer that sent to us; stream rates kept per channel."""
-
-    addr: Addr
-    is_out: bool
-    last_seen_s: float
-    overrides: dict[int, float] = field(default_factory=dict)  # msgid -> interval s (inf = off)
-    due: dict[int, float] = field(default_factory=dict)
-    src_sysid: int = 0
-    src_compid: int = 0
 
 
 # --------------------------------------------------------------------------------- the link
@@ -519,12 +404,14 @@ class VehicleLink:
         # Output codec (signs when a key is given); the input parser holds no key: signatures are
         # verified by SigningPolicy so a forged frame cannot disturb the replay state.
         self.tx = pm.make_codec(self.sysid, pm.VEHICLE_COMPID, signing_key=signing_key, link_id=link_id)
-        self.rx = pm.make_codec(self.sysid, pm.VEHICLE_COMPID)
+        self.encoder = Encoder(self.tx)
+        self.parser = DatagramParser(pm.make_codec(self.sysid, pm.VEHICLE_COMPID), self.stats,
+                                     count_accepted=False)
         self.signing = (SigningPolicy(signing_key, strict=signing_strict, wall_clock=wall_clock)
                         if signing_key is not None else None)
-        self.channels: dict[Addr, Channel] = {}
-        for addr in outs:
-            self.channels[addr] = Channel(addr, True, 0.0)
+        self.peers = PeerTable(outs, max_peers=max_peers, peer_timeout_s=peer_timeout_s)
+        #: The live channel mapping of :attr:`peers` (outs first, then peers).
+        self.channels: dict[Addr, Channel] = self.peers.channels
         self._param_queue: deque[tuple[Addr, int]] = deque()
         self._logged_types: set[str] = set()
         self._error_logs = 0
@@ -567,9 +454,7 @@ class VehicleLink:
         return bool(self.vehicle.link_cut)
 
     def _encode(self, msg: Any) -> bytes:
-        buf: bytes = msg.pack(self.tx)
-        self.tx.seq = (self.tx.seq + 1) % 256
-        return buf
+        return self.encoder.encode(msg)
 
     def set_sender(self, send: SendFn, can_send: Callable[[], bool] | None = None) -> None:
         """(Re)wire the output (the fleet hands over its transport's ``sendto`` once it is bound)."""
@@ -613,61 +498,44 @@ class VehicleLink:
     # ------------------------------------------------------------------------------- input
 
     def _channel_for(self, addr: Addr, t: float) -> Channel:
-        ch = self.channels.get(addr)
+        ch = self.peers.get(addr)
         if ch is None:
-            peers = [c for c in self.channels.values() if not c.is_out]
-            if len(peers) >= self.max_peers:
-                oldest = min(peers, key=lambda c: c.last_seen_s)
-                del self.channels[oldest.addr]
-                log.info("vehicle %d: forgetting peer %s:%d (peer table full)", self.sysid, *oldest.addr)
-            ch = Channel(addr, False, t)
-            self.channels[addr] = ch
+            ch, evicted = self.peers.add(addr, t)
+            if evicted is not None:
+                log.info("vehicle %d: forgetting peer %s:%d (peer table full)", self.sysid, *evicted.addr)
             self._next_due = -math.inf
             log.info("vehicle %d: new peer %s:%d", self.sysid, *addr)
         ch.last_seen_s = t
         return ch
-
-    def _reset_parser(self) -> None:
-        rx = self.rx
-        if rx.buf_len() > 0:
-            self.stats.rx_truncated += 1
-        rx.buf = bytearray()
-        rx.buf_index = 0
-        rx.expected_length = _HEADER_LEN_V1 + 2
-        rx.have_prefix_error = False
 
     def handle_datagram(self, data: bytes, addr: Addr, t: float) -> None:
         """Parse one UDP datagram that arrived on this vehicle's socket (frames never span
         datagrams) and dispatch its messages; with a :attr:`router` (the fleet), messages for other
         fleet vehicles are handed to them (see :class:`Fleet`, "Routing")."""
         st = self.stats
-        st.rx_datagrams += 1
-        st.rx_bytes += len(data)
         if self.link_cut:
+            st.rx_datagrams += 1
+            st.rx_bytes += len(data)
             st.rx_dropped_link_cut += 1
             return
-        try:
-            msgs = self.rx.parse_buffer(data) or []
-        except Exception:  # pymavlink raises more than MAVError on hostile input
-            msgs = []
-            st.rx_bad_data += 1
-        self._reset_parser()
+        parser = self.parser
+        msgs = parser.parse(data)
+        if parser.saw_mavlink1:
+            # A real MAVLink 1 speaker (valid CRC): its frames are ignored, but its address is
+            # remembered so it receives our MAVLink 2 stream and can switch (mavutil does).
+            self._channel_for(addr, t)
         valid = 0
         router = self.router
         for msg in msgs:
-            if not self._check_frame(msg):
-                if self._is_valid_v1(msg):
-                    # A real MAVLink 1 speaker (valid CRC): its frames are ignored, but its address is
-                    # remembered so it receives our MAVLink 2 stream and can switch (mavutil does).
-                    self._channel_for(addr, t)
-                continue
             if router is not None:
-                ts = getattr(msg, "target_system", None)
-                if ts is not None and ts != 0 and ts != self.sysid:
+                ts = target_system_of(msg)
+                route = route_of(ts, self.sysid, fans_out=router.fans_out(addr))
+                if route is Route.TARGETED:
+                    assert ts is not None
                     if router.route_targeted(self, msg, addr, t, ts):
                         valid += 1
                         continue  # delivered to its target (or dropped by the target's rules)
-                elif router.fans_out(addr):
+                elif route is Route.BROADCAST:
                     router.route_broadcast(self, msg, addr, t)
             if self.receive(msg, addr, t):
                 valid += 1
@@ -690,33 +558,6 @@ class VehicleLink:
         ch = self._channel_for(addr, t)
         ch.src_sysid, ch.src_compid = msg.get_srcSystem(), msg.get_srcComponent()
         self._dispatch(msg, ch, t)
-        return True
-
-    @staticmethod
-    def _is_valid_v1(msg: Any) -> bool:
-        if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
-            return False
-        buf = msg.get_msgbuf()
-        return bool(buf) and buf[0] == ml.PROTOCOL_MARKER_V1
-
-    def _check_frame(self, msg: Any) -> bool:
-        """Wire-level checks, counted on the link whose socket received the frame."""
-        st = self.stats
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            reason = str(getattr(msg, "reason", ""))
-            if "CRC" in reason:
-                st.rx_bad_crc += 1
-            else:
-                st.rx_bad_data += 1
-            return False
-        if mtype == "UNKNOWN" or isinstance(msg, ml.MAVLink_unknown):
-            st.rx_unknown_msgid += 1
-            return False
-        buf = msg.get_msgbuf()
-        if not buf or buf[0] != pm.MAVLINK2_STX:
-            st.rx_mavlink1 += 1
-            return False
         return True
 
     def _check_signing(self, msg: Any) -> bool:
@@ -1222,7 +1063,7 @@ class VehicleLink:
             self._pump_params()
 
     def _send_due_streams(self, t: float, eps: float) -> None:
-        Encoder(self.tx).refresh_timestamp(self.wall_clock())
+        self.encoder.refresh_timestamp(self.wall_clock())
         tel = None
         out: dict[Addr, list[bytes]] | None = {} if self.coalesce else None
         inf = math.inf
@@ -1302,10 +1143,7 @@ class VehicleLink:
     # fast frames (FrameEncoder: the bytes of _build(...) + _encode, without message objects) ----
 
     def _frame(self, enc: pm.FrameEncoder, *fields: float) -> bytes:
-        tx = self.tx
-        buf = enc.pack(tx, *fields)
-        tx.seq = (tx.seq + 1) % 256
-        return buf
+        return self.encoder.frame(enc, *fields)
 
     def _frame_heartbeat(self, tel: Any) -> bytes:
         status = ml.MAV_STATE_CRITICAL if getattr(tel, "failsafe", False) else ml.MAV_STATE_ACTIVE
@@ -1357,11 +1195,9 @@ class VehicleLink:
             self._log_error("telemetry failed")
 
     def _expire_peers(self, t: float) -> None:
-        for addr, ch in list(self.channels.items()):
-            if not ch.is_out and t - ch.last_seen_s > self.peer_timeout_s:
-                del self.channels[addr]
-                log.info("vehicle %d: peer %s:%d silent for %.0f s, forgotten", self.sysid, *addr,
-                         self.peer_timeout_s)
+        for ch in self.peers.expire(t):
+            log.info("vehicle %d: peer %s:%d silent for %.0f s, forgotten", self.sysid, *ch.addr,
+                     self.peer_timeout_s)
 
     # ------------------------------------------------------------------------------- control
 
@@ -1377,40 +1213,8 @@ class FleetError(RuntimeError):
     """The fleet could not start (e.g. a port already in use)."""
 
 
-class _VehicleProtocol(asyncio.DatagramProtocol):
-    def __init__(self, queue: asyncio.Queue[tuple[bytes, Addr]], stats: EndpointStats) -> None:
-        self.queue = queue
-        self.stats = stats
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        try:
-            self.queue.put_nowait((data, (addr[0], addr[1])))
-        except asyncio.QueueFull:
-            self.stats.rx_datagrams += 1
-            self.stats.rx_dropped_overflow += 1
-
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable from an ``out`` nobody listens on: counted, not fatal.
-        self.stats.tx_errors += 1
-
-
-def _protocol_factory(queue: asyncio.Queue[tuple[bytes, Addr]],
-                      stats: EndpointStats) -> Callable[[], _VehicleProtocol]:
-    return lambda: _VehicleProtocol(queue, stats)
-
-
 def _not_bound(data: bytes, addr: Addr) -> None:
     raise OSError("vehicle socket not bound yet")
-
-
-def _room_checker(transport: asyncio.DatagramTransport, limit: int) -> Callable[[], bool]:
-    """True while the transport's write buffer (datagrams the kernel refused) is below ``limit``."""
-    size: Callable[[], int] = getattr(transport, "get_write_buffer_size", lambda: 0)
-
-    def _can_send() -> bool:
-        return size() < limit
-
-    return _can_send
 
 
 class ControlProtocol(asyncio.DatagramProtocol):
@@ -1473,6 +1277,7 @@ class Fleet:
 
     RX_QUEUE = 4096
     TX_BUFFER_LIMIT = 1 << 20
+    RCVBUF = 1 << 20
 
     def __init__(
         self,
@@ -1501,7 +1306,6 @@ class Fleet:
         self.stats = FleetStats()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
-        self._transports: dict[int, asyncio.DatagramTransport] = {}
         self._by_sysid: dict[int, VehicleLink] = {}
         self._merged: frozenset[Addr] = frozenset()
         self._t0 = 0.0
@@ -1656,13 +1460,12 @@ class Fleet:
         self._stop = stop if stop is not None else asyncio.Event()
         outs = cfg.out_addresses()
         self._merged = frozenset(outs)
-        queues: list[asyncio.Queue[tuple[bytes, Addr]]] = []
+        endpoints: list[UdpEndpoint] = []
         transports: list[asyncio.BaseTransport] = []
         frozen = False
         try:
             for i, vehicle in enumerate(self.vehicles, start=1):
                 port = cfg.base_port + i - 1 if cfg.base_port else 0
-                q: asyncio.Queue[tuple[bytes, Addr]] = asyncio.Queue(self.RX_QUEUE)
                 link = VehicleLink(
                     vehicle, home=self.home, stream_rates_hz=self.stream_rates(), send=_not_bound, outs=outs,
                     fleet_id=cfg.fleet_id, physics_dt_s=self.dt, signing_key=self.signing_key,
@@ -1671,23 +1474,16 @@ class Fleet:
                     link_id=i & 0xFF, coalesce=cfg.telemetry.coalesce,
                 )
                 try:
-                    transport, _ = await loop.create_datagram_endpoint(
-                        _protocol_factory(q, link.stats), local_addr=(cfg.bind, port))
-                except OSError as exc:
-                    raise FleetError(f"vehicle {i}: cannot bind udp {cfg.bind}:{port}: "
-                                     f"{exc.strerror}") from exc
-                transports.append(transport)
-                sock = transport.get_extra_info("socket")
-                if sock is not None:  # room for bursts (capped by net.core.rmem_max)
-                    with contextlib.suppress(OSError):
-                        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-                link.set_sender(transport.sendto, _room_checker(transport, self.TX_BUFFER_LIMIT))
+                    ep = await open_udp(cfg.bind, port, queue_size=self.RX_QUEUE, counters=link.stats,
+                                        rcvbuf=self.RCVBUF, tx_buffer_limit=self.TX_BUFFER_LIMIT)
+                except UdpBindError as exc:
+                    raise FleetError(f"vehicle {i}: {exc}") from exc
+                endpoints.append(ep)
+                link.set_sender(ep.sendto, ep.can_send)
                 link.router = self
-                self._transports[link.sysid] = transport
                 self._by_sysid[link.sysid] = link
                 self.links.append(link)
-                queues.append(q)
-                self.ports.append(transport.get_extra_info("sockname")[1])
+                self.ports.append(ep.local_port)
             if cfg.control_port is not None:
                 try:
                     ctl, _ = await loop.create_datagram_endpoint(
@@ -1708,8 +1504,8 @@ class Fleet:
                 on_ready(self)
             try:
                 async with asyncio.TaskGroup() as tg:
-                    for link, q in zip(self.links, queues, strict=True):
-                        tg.create_task(self._rx_loop(link, q), name=f"rx-{link.sysid}")
+                    for link, ep in zip(self.links, endpoints, strict=True):
+                        tg.create_task(self._rx_loop(link, ep.queue), name=f"rx-{link.sysid}")
                     tg.create_task(self._stop_waiter(), name="stop")
                     # last: the receive tasks have reached their first await when it starts
                     tg.create_task(self._physics_loop(self.sched), name="physics")
@@ -1718,6 +1514,8 @@ class Fleet:
         finally:
             if frozen:
                 gc.unfreeze()
+            for ep in endpoints:
+                ep.close()
             for tr in transports:
                 tr.close()
             stats = self.collect_stats()
