@@ -82,8 +82,10 @@ __all__ = [
     "SIM_FLT_MU_P",
     "SIM_FLT_PERIOD",
     "SIM_FLT_START",
+    "SIM_FLT_T0",
     "SIM_FLT_TYPE",
     "SIM_LINK_CUT",
+    "SIM_LINK_CUT_S",
     "SIM_SAT_B_MAX",
     "SIM_SAT_ENABLE",
     "SIM_SAT_P_MAX",
@@ -473,6 +475,8 @@ SIM_FLT_MU_B = "SIM_FLT_MU_B"
 SIM_FLT_PERIOD = "SIM_FLT_PERIOD"
 #: Fault start time (s, vehicle time); 0 = from the moment the fault parameters are set.
 SIM_FLT_START = "SIM_FLT_START"
+#: Vehicle time of the sin^2/cos^2 profile's t = 0 (s; 0 = the vehicle's boot).
+SIM_FLT_T0 = "SIM_FLT_T0"
 #: Actuator saturation on (1) / off (0).
 SIM_SAT_ENABLE = "SIM_SAT_ENABLE"
 #: Thrust saturation |P| <= SIM_SAT_P_MAX (N).
@@ -481,3 +485,6 @@ SIM_SAT_P_MAX = "SIM_SAT_P_MAX"
 SIM_SAT_B_MAX = "SIM_SAT_B_MAX"
 #: Communication fault: 1 = the vehicle's MAVLink link is cut (endpoint drops all traffic).
 SIM_LINK_CUT = "SIM_LINK_CUT"
+#: Timed communication fault: the link is cut for this many seconds from the next physics step, then
+#: restored by the vehicle itself (set over the link before it goes down, as ArduPilot's SIM_* are).
+SIM_LINK_CUT_S = "SIM_LINK_CUT_S"

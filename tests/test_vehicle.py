@@ -256,7 +256,7 @@ def test_param_store_api() -> None:
     assert defaults[pm.SIM_SAT_P_MAX] == 45 and defaults[pm.SIM_SAT_B_MAX] == 1
     assert defaults[pm.SIM_FLT_PERIOD] == 20
     off = [n for n in names if n.startswith("SIM_") and "MAX" not in n and "PERIOD" not in n]
-    assert len(off) == 6 and all(defaults[n] == 0 for n in off)
+    assert len(off) == 8 and all(defaults[n] == 0 for n in off)
     assert ps.spec(pm.FS_GCS_ENABL).is_int and not ps.spec(pm.GUID_TIMEOUT).is_int
     assert "GUID_TIMEOUT\x00\x00\x00\x00" in ps and ps.get("GUID_TIMEOUT\x00\x00") == 3.0
     seen: list[tuple[str, float]] = []

@@ -224,3 +224,47 @@ def test_scalar_apply_matches_shared_vectorized_model(kind: int, mu_p: float, mu
     ref = apply_reference(cfg, ActuatorCommand(p, b), t)
     assert got.thrust_n == pytest.approx(ref.thrust_n, abs=1e-12)
     assert got.beta_rad == pytest.approx(ref.beta_rad, abs=1e-12)
+
+
+def test_sincos_phase_origin_is_sim_flt_t0_and_the_round_trip_of_sim_params() -> None:
+    """protocol.sim_params writes what the vehicle reads back as the same fault; SIM_FLT_T0 moves the
+    sin^2/cos^2 phase origin (0 = the boot time)."""
+    from protocol.faults import ActuatorFault
+    from protocol.sim_params import clear_params, fault_params
+    from vehicle_sim.faults import FaultConfig
+    from vehicle_sim.params import ParamStore
+
+    fault = ActuatorFault.sincos(0.9, 20.0)
+    ps = ParamStore()
+    for name, value in fault_params(fault, phase_origin_vehicle_s=7.5):
+        ps.set(name, value)
+    cfg = FaultConfig.from_params(ps, now_s=30.0, boot_s=2.0)
+    assert cfg.fault.kind == fault.kind and cfg.fault.rates == fault.rates
+    assert cfg.fault.half_period_s == 20.0 and cfg.fault.start_s == 30.0
+    assert cfg.fault.phase_origin_s == 7.5
+    assert cfg.rates(7.5 + 40.0) == pytest.approx((0.0, 0.9))  # sin^2(2 pi) = 0, cos^2(2 pi) = 1
+    assert cfg.rates(7.5 + 30.0) == pytest.approx((0.9, 0.0))
+    ps.set("SIM_FLT_T0", 0.0)
+    assert FaultConfig.from_params(ps, now_s=30.0, boot_s=2.0).fault.phase_origin_s == 2.0
+    for name, value in clear_params():
+        ps.set(name, value)
+    assert FaultConfig.from_params(ps).fault.kind == 0 and FaultConfig.from_params(ps).saturation is None
+
+
+def test_timed_link_cut_starts_after_the_set_and_ends_by_itself() -> None:
+    from vehicle_sim.vehicle import SimVehicle
+
+    v = SimVehicle(1)
+    for k in range(1, 11):
+        v.step(k * 0.01, 0.01)
+    v.set_param("SIM_LINK_CUT_S", 0.5, 0.105)
+    assert not v.link_cut  # the PARAM_VALUE echo of the set still goes out
+    events = []
+    cut_steps = 0
+    for k in range(11, 80):
+        events += v.step(k * 0.01, 0.01)
+        cut_steps += v.link_cut
+    assert cut_steps == 50  # (0.105, 0.605]: the steps 0.11 .. 0.60
+    assert not v.link_cut and v.params.get("SIM_LINK_CUT_S") == 0.0
+    texts = [e.text for e in events if e.kind == "link_cut"]
+    assert texts == ["SIM link cut for 0.5 s", "SIM link restored"]

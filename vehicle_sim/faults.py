@@ -8,7 +8,8 @@ Mapping (Table 1/2 of the paper):
 * ``SIM_FLT_START`` (s, vehicle time): the fault acts from that time on. ``0`` means "from now": the
   start is the vehicle time at which the fault configuration was (re)built, i.e. when a ``SIM_FLT_*``
   parameter was last set (or the vehicle was created with a fault configured). The sin^2 phase is
-  measured from the vehicle's boot time ``boot_s`` (t = 0 of the paper's ``sin^2(pi t / 20)``).
+  measured from ``SIM_FLT_T0`` (vehicle time; 0 = the vehicle's boot time ``boot_s``), the t = 0 of the
+  paper's ``sin^2(pi t / 20)``: a ground station passes the vehicle time at which its run started.
 * ``SIM_SAT_ENABLE`` = 1: ``Saturation.symmetric(SIM_SAT_P_MAX, SIM_SAT_B_MAX)``, applied before the fault
   (protocol.faults' actuator chain: ``(1 - mu) * sat(u)``), independent of the fault type.
 * ``SIM_LINK_CUT`` = 1: the communication fault (Table 1 type 4); carried as a flag for the endpoint.
@@ -28,7 +29,7 @@ __all__ = ["FAULT_PARAM_NAMES", "FaultConfig", "apply", "apply_reference", "rate
 
 #: Parameters whose change rebuilds the fault configuration.
 FAULT_PARAM_NAMES: frozenset[str] = frozenset(
-    {pm.SIM_FLT_TYPE, pm.SIM_FLT_MU_P, pm.SIM_FLT_MU_B, pm.SIM_FLT_PERIOD, pm.SIM_FLT_START,
+    {pm.SIM_FLT_TYPE, pm.SIM_FLT_MU_P, pm.SIM_FLT_MU_B, pm.SIM_FLT_PERIOD, pm.SIM_FLT_START, pm.SIM_FLT_T0,
      pm.SIM_SAT_ENABLE, pm.SIM_SAT_P_MAX, pm.SIM_SAT_B_MAX, pm.SIM_LINK_CUT}
 )
 
@@ -58,9 +59,10 @@ class FaultConfig:
         elif kind == FaultKind.FAILURE:
             fault = ActuatorFault.failure(start_s=start_s)
         else:
+            t0 = float(params.get(pm.SIM_FLT_T0))
             fault = ActuatorFault(
                 kind, (mu_p, mu_b), half_period_s=float(params.get(pm.SIM_FLT_PERIOD)),
-                start_s=start_s, phase_origin_s=boot_s,
+                start_s=start_s, phase_origin_s=t0 if t0 > 0.0 else boot_s,
             )
         sat = None
         if int(params.get(pm.SIM_SAT_ENABLE)) == 1:

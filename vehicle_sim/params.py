@@ -78,12 +78,16 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
               "T of mu_P = a sin^2(pi t / T), mu_beta = a cos^2(pi t / T) (paper: 20 s)", "s"),
     ParamSpec(pm.SIM_FLT_START, 0.0, 0.0, 1.0e9, False,
               "Fault start, vehicle time; 0 = when the fault parameters are set", "s"),
+    ParamSpec(pm.SIM_FLT_T0, 0.0, 0.0, 1.0e9, False,
+              "Vehicle time of t = 0 of the sin^2/cos^2 profile; 0 = the vehicle's boot", "s"),
     ParamSpec(pm.SIM_SAT_ENABLE, 0, 0, 1, True,
               "Actuator saturation: 1 = clip |P| <= SIM_SAT_P_MAX, |beta| <= SIM_SAT_B_MAX", ""),
     ParamSpec(pm.SIM_SAT_P_MAX, 45.0, 0.1, 1000.0, False, "Thrust saturation bound (paper: 45 N)", "N"),
     ParamSpec(pm.SIM_SAT_B_MAX, 1.0, 0.01, 1.5, False, "Sideslip saturation bound (paper: 1 rad)", "rad"),
     ParamSpec(pm.SIM_LINK_CUT, 0, 0, 1, True,
               "Communication fault: 1 = the vehicle's MAVLink link is cut", ""),
+    ParamSpec(pm.SIM_LINK_CUT_S, 0.0, 0.0, 3600.0, False,
+              "Timed link cut: silent this long from the next step, then back by itself (0 = off)", "s"),
 )
 
 _SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in PARAM_SPECS}

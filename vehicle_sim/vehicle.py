@@ -126,6 +126,8 @@ class SimVehicle:
         self._cmd = trim
         self._applied = trim
         self._param_time: float | None = None
+        #: Timed link cut (SIM_LINK_CUT_S): silent for vehicle times in (start, end].
+        self._timed_cut: tuple[float, float] | None = None
         self.params.subscribe(self._on_param)
 
     # ---------------------------------------------------------------------------------- state
@@ -140,7 +142,10 @@ class SimVehicle:
 
     @property
     def link_cut(self) -> bool:
-        return self._faults.link_cut
+        """SIM_LINK_CUT, or inside a SIM_LINK_CUT_S window (which starts at the step after the set, so
+        the PARAM_VALUE echo of the set still goes out)."""
+        tc = self._timed_cut
+        return self._faults.link_cut or (tc is not None and tc[0] < self.t_s <= tc[1])
 
     @property
     def faults(self) -> FaultConfig:
@@ -183,6 +188,11 @@ class SimVehicle:
         fs = ap.check_failsafes(t_s, self.state)
         if fs:
             events += fs
+        tc = self._timed_cut
+        if tc is not None and t_s > tc[1]:
+            self.params.set(pm.SIM_LINK_CUT_S, 0.0)  # the cut is over: back by itself
+            events += self._pending
+            self._pending = []
         return events
 
     def telemetry(self) -> Telemetry:
@@ -216,7 +226,7 @@ class SimVehicle:
             "mode": mode,
             "armed": ap.armed,
             "setpoint": ap.setpoint if mode == PlaneMode.GUIDED else None,
-            "link_cut": self._faults.link_cut,
+            "link_cut": self.link_cut,
             "failsafe": "gcs" if ap.gcs_failsafe else None,
             "alt_m": st.alt_m,
             "stalled": v < af.stall_speed_mps,
@@ -286,6 +296,13 @@ class SimVehicle:
     def _on_param(self, name: str, value: float) -> None:
         t = self._param_time if self._param_time is not None else self.t_s
         self._pending.append(VehicleEvent(t, "param", f"{name} = {value:g}"[:50], SEV_INFO))
+        if name == pm.SIM_LINK_CUT_S:
+            was = self._timed_cut is not None
+            self._timed_cut = (t, t + value) if value > 0.0 else None
+            if self._timed_cut is not None:
+                self._pending.append(VehicleEvent(t, "link_cut", f"SIM link cut for {value:g} s", SEV_WARNING))
+            elif was:
+                self._pending.append(VehicleEvent(t, "link_cut", "SIM link restored", SEV_WARNING))
         if name in FAULT_PARAM_NAMES:
             was_cut = self._faults.link_cut
             self._faults = FaultConfig.from_params(self.params, now_s=t, boot_s=self.boot_s)

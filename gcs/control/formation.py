@@ -119,6 +119,7 @@ class FormationController:
         self.setpoint_mode: SetpointMode = setpoint_mode
         self.out = OutputMap.from_plant(plant)
         self.observer = DiscreteObserver.from_plant(plant, L, dt_s)
+        self.observer_gain = check_matrix("L", L, (n, np.asarray(plant.C).shape[0]))
         self.Ad, self.Bd = zoh(a, b, dt_s)
         self.EA = np.asarray(scipy.linalg.expm(self.A1 * dt_s))
         # feedforward at mid-step (as the offline simulator): removes the hold's half-step lag

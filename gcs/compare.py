@@ -1,0 +1,158 @@
+"""``gcs compare SCENARIO.toml``: the same scenario flown live on a loopback fleet and run offline.
+
+Live: a ``vehicle-sim`` fleet (a subprocess, on ephemeral ports) starts in the scenario's initial
+condition -- the leader at the origin heading east, so the circle the service puts through it is the
+paper's (centre 200 m south, ``v(0) = [R, 0]``), the followers at ``h_i`` plus the scenario's initial
+error -- flying straight in MANUAL; the service (in this process, listening on an ephemeral port)
+re-acquires them in GUIDED and flies the scenario: its graph events between ticks, its faults through
+the vehicles' ``SIM_*`` parameters at their times. Offline: :mod:`gcs.offline.simulator` on the same
+file. Both ACEs use the scenario's window and ``integral`` L2 norm.
+
+Output (``--json``): ``{"scenario", "sitl_ace", "offline_ace", "ratio", "entries": {"sitl": {..},
+"offline": {..}}, "live": {tick figures}}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from gcs.links.fleet_link import FleetLinkError
+from gcs.offline.config import Method, ScenarioConfig, ScenarioFileError, load_scenario
+from gcs.offline.simulator import formation_vectors, prepare_run, simulate
+from gcs.service.config import build_serve_config
+from gcs.service.runner import LiveService, ServiceError
+from gcs.service.scenario import ScenarioPlan
+
+__all__ = ["add_compare_parser", "fleet_file_for", "run_compare"]
+
+EXIT_RUNTIME = 1
+EXIT_USAGE = 2
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def fleet_file_for(cfg: ScenarioConfig, gcs_port: int) -> str:
+    """A vehicle-sim fleet file (TOML) that starts the fleet in the scenario's initial condition."""
+    h = formation_vectors(cfg)
+    e0 = cfg.formation.initial_error
+    offsets = ", ".join(f"[{row[0] + e0[0]!r}, {row[1] + e0[1]!r}]" for row in h)
+    return (
+        f"count = {h.shape[0] + 1}\nbase_port = 0\nouts = [\"127.0.0.1:{gcs_port}\"]\n"
+        f"fleet_id = \"compare-{cfg.name}\"\n\n"
+        "[formation]\n# the leader at the origin heading east; followers at h_i + the initial error\n"
+        f"heading_deg = 90.0\nmode = \"MANUAL\"\noffsets_ne_m = [{offsets}]\n"
+    )
+
+
+def _offline(cfg: ScenarioConfig) -> dict[str, Any]:
+    method = Method.FRFTC if Method.FRFTC in cfg.methods else cfg.methods[0]
+    return simulate([prepare_run(cfg, method)]).row(0)
+
+
+async def _live(cfg: ScenarioConfig, workdir: Path, say: Any) -> dict[str, Any]:
+    n = cfg.formation.n_followers
+    h = formation_vectors(cfg)
+    serve = build_serve_config({
+        "formation_id": "compare",
+        "link": {"listen": "127.0.0.1:0", "forward": None, "tlog_dir": str(workdir)},
+        "fleet": {"leader": 1, "followers": list(range(2, n + 2)), "reacquire": True,
+                  "startup_timeout_s": 30.0},
+        "control": {"omega_rad_s": cfg.control.omega_rad_s, "radius_m": cfg.control.radius_m,
+                    "lambda_interval": list(cfg.control.lambda_interval),
+                    "h": [[float(r[0]), float(r[1])] for r in h], "do_gain": cfg.control.do_gain},
+        "status": {"interval_s": 10.0},
+    })
+    plan = ScenarioPlan.build(cfg, serve.fleet.sysids)
+    service = LiveService(serve, scenario=plan, tlog_path=workdir / "compare.tlog", say=say)
+    fleet: asyncio.subprocess.Process | None = None
+    started = asyncio.Event()
+
+    def _ready(svc: LiveService) -> None:
+        started.set()
+
+    run = asyncio.create_task(service.run(on_ready=_ready))
+    try:
+        waiter = asyncio.create_task(started.wait())
+        await asyncio.wait({run, waiter}, return_when=asyncio.FIRST_COMPLETED)
+        if run.done():
+            await run  # raises the start-up error
+        port = service.link.local_addr[1]
+        fleet_file = workdir / "fleet.toml"
+        fleet_file.write_text(fleet_file_for(cfg, port))
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        fleet = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "vehicle_sim.cli", "--config", str(fleet_file),
+            stdout=asyncio.subprocess.DEVNULL, stderr=(workdir / "fleet.stderr").open("wb"), env=env)
+        await run
+    finally:
+        if not run.done():
+            run.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await run
+        if fleet is not None and fleet.returncode is None:
+            fleet.send_signal(signal.SIGINT)
+            try:
+                await asyncio.wait_for(fleet.wait(), 10.0)
+            except TimeoutError:
+                fleet.kill()
+                await fleet.wait()
+    result = service.result()
+    if "ace" not in result:
+        raise ServiceError("the live run recorded no ticks")
+    return result
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    try:
+        cfg = load_scenario(args.scenario)
+    except ScenarioFileError as exc:
+        print(f"gcs: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    say = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else (lambda line: None)
+    try:
+        offline = _offline(cfg)
+    except (ValueError, RuntimeError) as exc:
+        print(f"gcs: error: offline run of {args.scenario}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        with tempfile.TemporaryDirectory(prefix="gcs-compare-") as tmp:
+            workdir = Path(args.keep) if args.keep else Path(tmp)
+            workdir.mkdir(parents=True, exist_ok=True)
+            live = asyncio.run(_live(cfg, workdir, say))
+    except (ServiceError, FleetLinkError) as exc:
+        print(f"gcs: error: live run: {exc}", file=sys.stderr)
+        return EXIT_RUNTIME
+    sitl = live.pop("ace")
+    out = {
+        "scenario": cfg.name,
+        "sitl_ace": sitl["ace"],
+        "offline_ace": offline["ace"],
+        "ratio": sitl["ace"] / offline["ace"] if offline["ace"] else None,
+        "window_s": list(cfg.sim.window_s),
+        "entries": {"sitl": sitl["entries"], "offline": offline["entries"]},
+        "live": {k: v for k, v in live.items() if k != "link"},
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"{cfg.name}: SITL ACE {out['sitl_ace']:.3f}, offline ACE {out['offline_ace']:.3f} "
+              f"(ratio {out['ratio']:.3f}) over {cfg.sim.window_s[0]:g}-{cfg.sim.window_s[1]:g} s")
+    return 0
+
+
+def add_compare_parser(sub: Any) -> None:
+    p = sub.add_parser("compare", help="fly a scenario live on a loopback fleet and offline; compare ACE")
+    p.add_argument("scenario", metavar="SCENARIO.toml", help="a scenario file (gcs/scenarios/)")
+    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    p.add_argument("--keep", metavar="DIR", help="keep the fleet file, logs and tlog here")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=run_compare)

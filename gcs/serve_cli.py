@@ -1,0 +1,161 @@
+"""``gcs serve`` and ``gcs compare``: the live ground station on the command line.
+
+    gcs serve [--config gcs/serve_example.toml] [--listen 127.0.0.1:14550] [--no-forward] [--reacquire]
+    gcs compare gcs/scenarios/live_transient.toml [--json]
+
+Exit codes: 0 a clean stop (SIGINT/SIGTERM or the end of ``--duration``), 1 a runtime failure (a port
+taken, vehicles not found at start-up), 2 bad options or a bad config file (one message naming the
+field).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from gcs.links.fleet_link import FleetLinkError
+from gcs.service.config import ServeConfig, ServeConfigError, load_serve_config
+from gcs.service.runner import LiveService, ServiceError
+from protocol.link import SigningKeyError, load_key_file
+
+__all__ = ["add_parsers", "main", "run_serve"]
+
+EXIT_RUNTIME = 1
+EXIT_USAGE = 2
+
+
+def _err(msg: str) -> None:
+    print(f"gcs: error: {msg}", file=sys.stderr, flush=True)
+
+
+def _say(line: str) -> None:
+    with contextlib.suppress(BrokenPipeError):
+        print(line, flush=True)
+
+
+def add_serve_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="TOML config (see gcs/serve_example.toml)")
+    p.add_argument("--listen", metavar="HOST:PORT", help="where vehicles stream to (default 127.0.0.1:14550)")
+    p.add_argument("--forward", metavar="HOST:PORT", help="mirror the fleet to a MAVLink tool here "
+                   "(default 127.0.0.1:14551)")
+    p.add_argument("--no-forward", action="store_true", help="no forwarding port")
+    p.add_argument("--tlog-dir", metavar="DIR", help="write the session tlog here (default logs/)")
+    p.add_argument("--no-tlog", action="store_true", help="no tlog")
+    p.add_argument("--signing-key", metavar="FILE", help="fleet signing key file (as vehicle-sim's)")
+    p.add_argument("--reacquire", action="store_true", default=None,
+                   help="take vehicles in LOITER/RTL/MANUAL back to GUIDED at start-up and on a rejoin")
+    p.add_argument("--allow-remote", action="store_true", default=None,
+                   help="allow non-loopback addresses (network rule: loopback only by default)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="control tick rate (default 50)")
+    p.add_argument("--topology", choices=["full", "line"], help="start topology (default full)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of formation flight")
+    p.add_argument("--report", metavar="FILE", help="write the run's figures (ticks, lateness, ACE) as JSON")
+    p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    link: dict[str, Any] = {"listen": args.listen, "forward": args.forward, "tlog_dir": args.tlog_dir,
+                            "signing_key": args.signing_key, "allow_remote": args.allow_remote}
+    ov: dict[str, Any] = {"link": link, "fleet": {"reacquire": args.reacquire},
+                          "control": {"rate_hz": args.rate, "topology": args.topology}}
+    return ov
+
+
+def _post(cfg: ServeConfig, args: argparse.Namespace) -> ServeConfig:
+    """Options that unset a field (None cannot be an override)."""
+    upd: dict[str, Any] = {}
+    if args.no_forward:
+        upd["forward"] = None
+    if args.no_tlog:
+        upd["tlog_dir"] = None
+    if upd:
+        cfg = cfg.model_copy(update={"link": cfg.link.model_copy(update=upd)})
+    return cfg
+
+
+def _tlog_path(cfg: ServeConfig) -> Path | None:
+    if cfg.link.tlog_dir is None:
+        return None
+    return Path(cfg.link.tlog_dir) / time.strftime("gcs-%Y%m%d-%H%M%S.tlog")
+
+
+def _check_duration(value: float | None) -> None:
+    import math
+
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ServeConfigError(f"--duration must be a positive number of seconds, got {value}")
+
+
+async def _run_with_signals(service: LiveService) -> int:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        return await service.run(stop)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        _check_duration(args.duration)
+        cfg = _post(load_serve_config(args.config, _overrides(args)), args)
+        key = load_key_file(cfg.link.signing_key) if cfg.link.signing_key else None
+    except (ServeConfigError, SigningKeyError) as exc:
+        _err(str(exc))
+        return EXIT_USAGE
+    try:
+        service = LiveService(cfg, signing_key=key, duration_s=args.duration, tlog_path=_tlog_path(cfg),
+                              say=_say)
+    except (ValueError, RuntimeError) as exc:
+        _err(f"cannot set up the formation: {exc}")
+        return EXIT_USAGE
+    try:
+        code = asyncio.run(_run_with_signals(service))
+    except (FleetLinkError, ServiceError) as exc:
+        _err(str(exc))
+        code = EXIT_RUNTIME
+    result = service.result()
+    _say(f"gcs: stopped: {result['ticks']} ticks, late {result['late_ticks']}, lateness p99 "
+         f"{result.get('lateness_p99_ms', 0.0):.2f} ms")
+    if args.report:
+        try:
+            Path(args.report).write_text(json.dumps(result, indent=2) + "\n")
+        except OSError as exc:
+            _err(f"cannot write the report {args.report}: {exc.strerror}")
+            return EXIT_RUNTIME
+    return code
+
+
+def add_parsers(sub: Any) -> None:
+    """Register ``serve`` and ``compare`` on an argparse subparsers object."""
+    p = sub.add_parser("serve", help="the live ground station: fly the fleet in formation over MAVLink")
+    add_serve_arguments(p)
+    p.set_defaults(func=run_serve)
+    from gcs.compare import add_compare_parser
+
+    add_compare_parser(sub)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="gcs")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parsers(sub)
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

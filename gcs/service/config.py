@@ -1,0 +1,251 @@
+"""``gcs serve`` configuration: one TOML file parsed once, at the edge, into frozen pydantic models.
+
+Every table rejects unknown keys, so a typo is an error naming the field. See ``gcs/serve_example.toml``.
+Addresses follow the network rule: loopback only unless ``link.allow_remote = true``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from protocol.net import is_loopback_host, parse_host_port
+
+__all__ = [
+    "ControlSection",
+    "FleetSection",
+    "LinkSection",
+    "SecuritySection",
+    "ServeConfig",
+    "ServeConfigError",
+    "load_serve_config",
+]
+
+_Strict = ConfigDict(extra="forbid", frozen=True)
+
+
+class ServeConfigError(ValueError):
+    """A config file or option that cannot be used; the message names the file and the field."""
+
+
+def _check_addr(text: str, allow_remote: bool, listen: bool) -> str:
+    host, _ = parse_host_port(text, allow_port_zero=listen)
+    if not allow_remote and not is_loopback_host(host):
+        raise ValueError(f"{text!r} is not loopback; set link.allow_remote = true (--allow-remote) to use "
+                         "other hosts")
+    return text
+
+
+class LinkSection(BaseModel):
+    """The fleet link: one UDP endpoint for every vehicle, the tool forwarding port, the tlog."""
+
+    model_config = _Strict
+    allow_remote: bool = Field(False, description="allow non-loopback addresses (network rule)")
+    listen: str = Field("127.0.0.1:14550", description="HOST:PORT the GCS listens on (vehicle-sim --out); "
+                        "port 0 = ephemeral")
+    gcs_sysid: int = Field(255, ge=1, le=255, description="our MAVLink system id (vehicles' MAV_GCS_SYSID)")
+    gcs_compid: int = Field(190, ge=1, le=255,
+                            description="our component id (190 = MAV_COMP_ID_MISSIONPLANNER)")
+    heartbeat_hz: float = Field(1.0, gt=0.0, le=50.0, description="GCS HEARTBEAT rate, Hz")
+    telemetry_hz: float = Field(50.0, gt=0.0, le=200.0,
+                                description="LOCAL_POSITION_NED rate asked of every vehicle, Hz")
+    forward: str | None = Field("127.0.0.1:14551", description="HOST:PORT a MAVLink tool listens on "
+                                "(mavproxy.py --master=udpin:127.0.0.1:14551); null = no forwarding")
+    tlog_dir: str | None = Field("logs", description="directory of the session tlog (both directions); "
+                                 "null = no tlog")
+    signing_key: str | None = Field(None, description="fleet signing key file (32 raw bytes, 64 hex chars "
+                                    "or a passphrase, as vehicle-sim)")
+    link_timeout_s: float = Field(0.25, gt=0.0, le=60.0,
+                                  description="no valid message for this long: the link is lost, s")
+    link_recover_s: float = Field(0.1, ge=0.0, le=60.0,
+                                  description="messages again for this long: the link is up again "
+                                  "(hysteresis), s")
+
+    @model_validator(mode="after")
+    def _addresses(self) -> LinkSection:
+        _check_addr(self.listen, self.allow_remote, listen=True)
+        if self.forward is not None:
+            _check_addr(self.forward, self.allow_remote, listen=False)
+        return self
+
+
+class FleetSection(BaseModel):
+    """Which vehicles form the formation."""
+
+    model_config = _Strict
+    leader: int = Field(1, ge=1, le=254, description="sysid of the leader (the paper's UAV 0)")
+    followers: list[int] = Field(default_factory=lambda: [2, 3, 4, 5], min_length=1, max_length=200,
+                                 description="follower sysids in follower order (the paper's UAV 1..N)")
+    startup_timeout_s: float = Field(30.0, gt=0.0, le=3600.0,
+                                     description="wait this long for every vehicle at start-up, s")
+    reacquire: bool = Field(False, description="set GUIDED on vehicles found in another mode (LOITER, RTL, "
+                            "MANUAL) at start-up and on a rejoin; off: a failsafe is never overridden")
+
+    @field_validator("followers")
+    @classmethod
+    def _ids(cls, v: list[int]) -> list[int]:
+        if any(not 1 <= s <= 254 for s in v):
+            raise ValueError("follower sysids must lie in 1..254")
+        if len(set(v)) != len(v):
+            raise ValueError("follower sysids must be distinct")
+        return v
+
+    @model_validator(mode="after")
+    def _leader_not_follower(self) -> FleetSection:
+        if self.leader in self.followers:
+            raise ValueError(f"leader {self.leader} is also listed in followers")
+        return self
+
+    @property
+    def sysids(self) -> list[int]:
+        """Leader first, then the followers."""
+        return [self.leader, *self.followers]
+
+
+class ControlSection(BaseModel):
+    """The control tick and the paper's design choices (the same fields as a scenario's [control])."""
+
+    model_config = _Strict
+    rate_hz: float = Field(50.0, ge=5.0, le=200.0, description="control tick rate, Hz")
+    omega_rad_s: float = Field(math.pi / 20, gt=0.0, le=1.0, description="leader circle rate, rad/s "
+                               "(pi/20 with 200 m: 10 pi m/s, the operating point)")
+    radius_m: float = Field(200.0, ge=20.0, le=1e5, description="leader circle radius, m")
+    lambda_interval: tuple[float, float] = Field((0.1, 5.5), description="eigenvalue interval of H the "
+                                                 "FRFTC gain is certified on")
+    topology: Literal["full", "line"] = Field("full", description="start topology (Figs. 5/6)")
+    spacing_m: float = Field(10.0, ge=0.0, le=1e4, description="formation h_i = (s i, s i) north/east, m")
+    h: list[tuple[float, float]] | None = Field(None, description="explicit formation offsets (north, east) "
+                                                "per follower, m (overrides spacing_m)")
+    setpoint_mode: Literal["reference", "estimate"] = Field(
+        "reference", description="what the setpoint carries: the reference model integrated under u "
+        "(default), or the follower's estimate with the acceleration of u")
+    do_gain: float = Field(2.0, gt=0.0, le=1000.0, description="distributed observer gain c, 1/s")
+
+    @field_validator("lambda_interval")
+    @classmethod
+    def _interval(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if not (all(math.isfinite(x) for x in v) and 0.0 < v[0] < v[1]):
+            raise ValueError(f"lambda_interval must satisfy 0 < lo < hi (finite), got {list(v)}")
+        return v
+
+    @field_validator("h")
+    @classmethod
+    def _h(cls, v: list[tuple[float, float]] | None) -> list[tuple[float, float]] | None:
+        if v is not None and not all(math.isfinite(a) and math.isfinite(b) for a, b in v):
+            raise ValueError("h: offsets must be finite")
+        return v
+
+    def offsets_ne_m(self, n_followers: int) -> list[tuple[float, float]]:
+        """Formation offsets (north, east) of followers 1..N, m."""
+        if self.h is not None:
+            return list(self.h)
+        return [(self.spacing_m * i, self.spacing_m * i) for i in range(1, n_followers + 1)]
+
+
+class SecuritySection(BaseModel):
+    """The Fig. 15 security schema (gcs/security): thresholds, windows, the rewiring rule."""
+
+    model_config = _Strict
+    enabled: bool = Field(True, description="run the schema (off: the graph changes only by scenario or "
+                          "operator)")
+    ace_window_s: float = Field(5.0, gt=0.0, le=600.0, description="sliding window of the live ACE, s")
+    ace_threshold: float = Field(20.0, gt=0.0, description="ACE over the window above which the schema "
+                                 "acts (isolate a dominating follower, else densify), m^2 s")
+    dominance_share: float = Field(0.5, gt=0.0, lt=1.0, description="one follower's share of the summed "
+                                   "ACE entries above which it is isolated")
+    ace_holdoff_s: float = Field(10.0, ge=0.0, le=3600.0, description="no ACE decision this long after a "
+                                 "change (the window must flush), s")
+    arm_after_s: float = Field(5.0, ge=0.0, le=3600.0, description="no ACE decision this long after the "
+                               "formation starts (start transient), s")
+    rejoin_after_s: float = Field(3.0, ge=0.0, le=3600.0, description="a lost vehicle's link must be up "
+                                  "this long before it rejoins, s")
+    rewire_rule: Literal["bridge", "nearest"] = Field("bridge", description="how the graph is rewired "
+                                                      "around a removed follower")
+    dense_topology: Literal["full", "line"] = Field("full", description="the denser graph to switch to")
+    isolate_mode: Literal["LOITER", "RTL"] = Field("LOITER", description="failsafe mode commanded to an "
+                                                   "isolated vehicle")
+    event_log: str | None = Field("logs/events.jsonl", description="append every decision here (JSONL); "
+                                  "null = no log")
+
+
+class StatusSection(BaseModel):
+    model_config = _Strict
+    interval_s: float = Field(5.0, gt=0.0, le=3600.0, description="status line period on stderr, s")
+
+
+class ServeConfig(BaseModel):
+    """The whole ``gcs serve`` configuration."""
+
+    model_config = _Strict
+    formation_id: str = Field("frftc", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$",
+                              description="names the formation (Zenoh keys formation/<id>/...)")
+    link: LinkSection = Field(default_factory=lambda: LinkSection.model_validate({}))
+    fleet: FleetSection = Field(default_factory=lambda: FleetSection.model_validate({}))
+    control: ControlSection = Field(default_factory=lambda: ControlSection.model_validate({}))
+    status: StatusSection = Field(default_factory=lambda: StatusSection.model_validate({}))
+    security: SecuritySection = Field(default_factory=lambda: SecuritySection.model_validate({}))
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ServeConfig:
+        n = len(self.fleet.followers)
+        if self.control.h is not None and len(self.control.h) != n:
+            raise ValueError(f"control.h has {len(self.control.h)} offsets for {n} followers")
+        return self
+
+
+def _loc(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def format_errors(exc: ValidationError, source: str) -> str:
+    lines = []
+    for err in exc.errors():
+        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        lines.append(f"{source}: {_loc(tuple(err.get('loc', ())))}: {msg}")
+    return "\n".join(lines)
+
+
+def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``, table by table; a None in ``over`` keeps ``base``'s value."""
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping):
+            merged = _merge(dict(out.get(k) or {}), v)
+            if merged or k in out:
+                out[k] = merged
+        elif v is not None:
+            out[k] = v
+    return out
+
+
+def build_serve_config(raw: Mapping[str, Any], overrides: Mapping[str, Any] | None = None,
+                       source: str = "config") -> ServeConfig:
+    """Validate a raw table (from TOML) with nested command-line ``overrides`` (None = keep)."""
+    data = _merge(dict(raw), overrides or {})
+    try:
+        return ServeConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ServeConfigError(format_errors(exc, source)) from None
+
+
+def load_serve_config(path: str | Path | None, overrides: Mapping[str, Any] | None = None) -> ServeConfig:
+    """Read and validate a TOML file (None: defaults) with command-line overrides on top."""
+    if path is None:
+        return build_serve_config({}, overrides, source="options")
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            raw = tomllib.load(f)
+    except OSError as exc:
+        raise ServeConfigError(f"{p}: cannot read config file: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ServeConfigError(f"{p}: not valid TOML: {exc}") from None
+    return build_serve_config(raw, overrides, source=str(p))

@@ -1,0 +1,255 @@
+"""One control tick of the live service over the fleet's vehicle views (no sockets, time injected).
+
+:class:`FormationLoop` owns the pure :class:`gcs.control.formation.FormationController`, the current
+topology, the model frame (origin at the leader circle's centre, chosen at start so the leader is
+already on the circle), the sliding-window ACE and the run record. Each tick it reads the vehicles'
+latest position samples (extrapolated to the tick time with their velocity), runs the controller and
+returns the setpoints to send plus a :class:`TickSnapshot` -- the seam for the security schema and the
+bus (errors, link ages, modes, the graph, the ACE). Topology and gain are swapped between ticks
+(:meth:`set_topology`, :meth:`set_gain`), and a vehicle can be taken out of / back into control
+(:meth:`set_status`, :meth:`reset_vehicle`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.control import model, synthesis
+from gcs.control.ace import SlidingAce
+from gcs.control.formation import FormationController, TickOutput, circle_through
+from gcs.control.law import check_formation
+from gcs.control.topology import Topology
+from gcs.links.vehicle_view import VehicleView
+from gcs.security import Status
+from protocol.ardupilot import PlaneMode
+
+F64 = NDArray[np.float64]
+
+__all__ = ["FormationLoop", "Setpoint", "TickSnapshot", "VehicleSnapshot"]
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A SET_POSITION_TARGET_LOCAL_NED for one vehicle (NED; valid at ``t_mono_s``)."""
+
+    sysid: int
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_mps: tuple[float, float, float]
+    acc_ned_mps2: tuple[float, float, float]
+    yaw_rad: float
+    t_mono_s: float
+
+    def extrapolated(self, t_mono_s: float) -> Setpoint:
+        """The same reference, moved along its own motion to ``t_mono_s`` (a late tick's setpoint)."""
+        dt = t_mono_s - self.t_mono_s
+        p = tuple(p + v * dt + 0.5 * a * dt * dt for p, v, a in
+                  zip(self.pos_ned_m, self.vel_ned_mps, self.acc_ned_mps2, strict=True))
+        v = tuple(v + a * dt for v, a in zip(self.vel_ned_mps, self.acc_ned_mps2, strict=True))
+        return Setpoint(self.sysid, p, v, self.acc_ned_mps2, self.yaw_rad, t_mono_s)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class VehicleSnapshot:
+    sysid: int
+    role: str  # "leader" | "follower"
+    status: Status
+    link_up: bool
+    link_age_s: float
+    mode: str
+    armed: bool
+    failsafe: bool
+    flown: bool  # got a setpoint this tick
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_mps: tuple[float, float, float]
+    slot_ne_m: tuple[float, float]
+    error_m: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TickSnapshot:
+    """What the tick saw and did: the input of the security schema and the bus."""
+
+    t_s: float
+    k: int
+    vehicles: tuple[VehicleSnapshot, ...]
+    topology: Topology
+    ace: float
+    ace_entries: F64  # (V, 2) sliding-window squared L2 entries (m^2 s), leader first
+    virtual_leader: bool
+
+    def by_sysid(self) -> dict[int, VehicleSnapshot]:
+        return {v.sysid: v for v in self.vehicles}
+
+
+class FormationLoop:
+    """See the module docstring. ``sysids``: leader first, then followers in follower order."""
+
+    def __init__(
+        self,
+        sysids: Sequence[int],
+        *,
+        offsets_ne_m: Sequence[tuple[float, float]],
+        topology: Topology,
+        omega_rad_s: float,
+        radius_m: float,
+        rate_hz: float,
+        lambda_interval: tuple[float, float] = (0.1, 5.5),
+        setpoint_mode: str = "reference",
+        do_gain: float = 2.0,
+        link_timeout_s: float = 0.25,
+        ace_window_s: float = 10.0,
+        design: Any | None = None,
+    ) -> None:
+        self.sysids = [int(s) for s in sysids]
+        self.N = len(self.sysids) - 1
+        if self.N < 1:
+            raise ValueError("a formation needs a leader and at least one follower")
+        if len(offsets_ne_m) != self.N:
+            raise ValueError(f"{len(offsets_ne_m)} formation offsets for {self.N} followers")
+        if topology.n != self.N:
+            raise ValueError(f"topology has {topology.n} followers, the fleet {self.N}")
+        topology.validate()
+        self.dt = 1.0 / float(rate_hz)
+        self.radius_m = float(radius_m)
+        self.link_timeout_s = float(link_timeout_s)
+        plant = model.paper_plant()
+        if design is None:
+            design, obs = synthesis.default_design(plant, lambda_interval)
+        else:
+            design, obs = design
+        if not design.ok:
+            raise RuntimeError(f"FRFTC synthesis failed: status {design.status}")
+        self.design = design
+        ref = synthesis.leader_reference(plant, omega_rad_s)
+        h = np.array([[dn, de, 0.0, 0.0] for dn, de in offsets_ne_m], dtype=float)
+        check_formation(plant, h)
+        self.h_ne = h[:, :2].copy()
+        self.topology = topology
+        self.ctl = FormationController(
+            plant, K=design.K, L=obs.L, X=ref.X, U=ref.U, A1=model.exosystem(omega_rad_s), h=h,
+            H=topology.H(), dt_s=self.dt, do_gain=do_gain, setpoint_mode=setpoint_mode,  # type: ignore[arg-type]
+        )
+        V = self.N + 1
+        self.status = {s: Status.ACTIVE for s in self.sysids}
+        self.ace = SlidingAce(ace_window_s, V, max_samples=int(ace_window_s * rate_hz) + 16)
+        self.centre_ne = np.zeros(2)
+        self.started = False
+        self.k = 0
+        self._valid = np.ones(V, dtype=bool)
+        self.last: TickOutput | None = None
+        self.last_t_s: float | None = None
+
+    # ------------------------------------------------------------------------------ set-up
+    def start(self, views: Mapping[int, VehicleView], t_mono_s: float) -> None:
+        """Start the formation from the measured states: the circle through the leader, observers at
+        the measured states."""
+        pos = np.empty((self.N + 1, 2))
+        vel = np.empty((self.N + 1, 2))
+        for i, s in enumerate(self.sysids):
+            sample = views[s].sample
+            if sample is None:
+                raise RuntimeError(f"vehicle {s} has sent no LOCAL_POSITION_NED yet")
+            pos[i] = sample.extrapolated_ne(t_mono_s)
+            vel[i] = sample.vel_ned_mps[:2]
+        centre, v0 = circle_through(pos[0], vel[0], self.radius_m)
+        self.centre_ne = centre
+        self.ctl.start(pos - centre, vel, v0)
+        self.started = True
+
+    def set_topology(self, topology: Topology) -> None:
+        """Swap the graph between ticks (an isolated follower gets a zero row in H)."""
+        if topology.n != self.N:
+            raise ValueError(f"topology has {topology.n} followers, the fleet {self.N}")
+        topology.validate()
+        self.topology = topology
+        self.ctl.set_graph(topology.H())
+
+    def set_gain(self, design: Any) -> None:
+        """Install a new certified design (status optimal, checked) between ticks."""
+        if not design.ok:
+            raise ValueError(f"refusing a design with status {design.status}")
+        self.design = design
+        self.ctl.set_gain(design.K)
+
+    def set_status(self, sysid: int, status: Status) -> None:
+        self.status[sysid] = status
+
+    def reset_vehicle(self, sysid: int, views: Mapping[int, VehicleView], t_mono_s: float) -> None:
+        """Re-initialise one vehicle's observers from its measured state (a rejoin)."""
+        sample = views[sysid].sample
+        if sample is None:
+            return
+        i = self.sysids.index(sysid)
+        pos = np.asarray(sample.extrapolated_ne(t_mono_s)) - self.centre_ne
+        self.ctl.reset_vehicle(i, pos, sample.vel_ned_mps[:2])
+
+    def follower_sysid(self, k: int) -> int:
+        """Sysid of follower ``k`` (1..N, the Topology's node k)."""
+        return self.sysids[k]
+
+    def follower_index(self, sysid: int) -> int:
+        """Topology node of a follower's sysid (1..N)."""
+        i = self.sysids.index(sysid)
+        if i == 0:
+            raise ValueError(f"sysid {sysid} is the leader")
+        return i
+
+    # -------------------------------------------------------------------------------- tick
+    def tick(self, t_s: float, t_mono_s: float, views: Mapping[int, VehicleView]
+             ) -> tuple[list[Setpoint], TickSnapshot]:
+        """One tick at formation time ``t_s`` (its deadline ``t_mono_s`` on the link's clock)."""
+        if not self.started:
+            raise RuntimeError("FormationLoop.tick before start()")
+        V = self.N + 1
+        pos = np.empty((V, 2))
+        valid = self._valid
+        for i, s in enumerate(self.sysids):
+            view = views[s]
+            sample = view.sample
+            fresh = (sample is not None and view.liveness.up
+                     and t_mono_s - sample.rx_s <= self.link_timeout_s)
+            valid[i] = fresh
+            if sample is not None:
+                # a stale sample is moved along its velocity at most link_timeout_s: a lost vehicle's
+                # error then stays what it was when it went silent, not a straight-line guess
+                when = min(t_mono_s, sample.rx_s + self.link_timeout_s) if not fresh else t_mono_s
+                pos[i] = sample.extrapolated_ne(when)
+            else:
+                pos[i] = self.ctl.out.position(self.ctl.xhat[i]) + self.centre_ne
+        out = self.ctl.step(pos - self.centre_ne, valid)
+        self.last = out
+        self.last_t_s = t_s
+        self.ace.push(t_s, out.error)
+        setpoints: list[Setpoint] = []
+        snaps: list[VehicleSnapshot] = []
+        c = self.centre_ne
+        for i, s in enumerate(self.sysids):
+            view = views[s]
+            sample = view.sample
+            down = sample.pos_ned_m[2] if sample is not None else 0.0
+            flown = (valid[i] and self.status[s] is Status.ACTIVE and view.mode == PlaneMode.GUIDED)
+            if flown:
+                vn, ve = float(out.sp_vel[i, 0]), float(out.sp_vel[i, 1])
+                setpoints.append(Setpoint(
+                    s, (float(out.sp_pos[i, 0] + c[0]), float(out.sp_pos[i, 1] + c[1]), down),
+                    (vn, ve, 0.0), (float(out.sp_acc[i, 0]), float(out.sp_acc[i, 1]), 0.0),
+                    math.atan2(ve, vn), t_mono_s))
+            vel = sample.vel_ned_mps if sample is not None else (math.nan, math.nan, math.nan)
+            snaps.append(VehicleSnapshot(
+                sysid=s, role="leader" if i == 0 else "follower", status=self.status[s],
+                link_up=view.liveness.up, link_age_s=view.liveness.age_s(t_mono_s), mode=view.mode_name,
+                armed=view.armed, failsafe=view.failsafe, flown=bool(flown),
+                pos_ned_m=(float(pos[i, 0]), float(pos[i, 1]), down), vel_ned_mps=vel,
+                slot_ne_m=(float(out.slot[i, 0] + c[0]), float(out.slot[i, 1] + c[1])),
+                error_m=(float(out.error[i, 0]), float(out.error[i, 1])),
+            ))
+        snap = TickSnapshot(t_s, self.k, tuple(snaps), self.topology, self.ace.value(),
+                            self.ace.entries().copy(), self.ctl.virtual_leader)
+        self.k += 1
+        return setpoints, snap

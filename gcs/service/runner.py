@@ -1,0 +1,367 @@
+"""``gcs serve``: the live loop that wires the fleet link, the control tick and (later) security and bus.
+
+One asyncio process, structured concurrency (a TaskGroup): the link's receive tasks, the GCS
+HEARTBEAT at 1 Hz, the status line, and the main task -- start-up, then the deadline-scheduled control
+tick (``next_deadline += dt``: lateness is measured and counted, never ``sleep(dt)`` drift).
+
+Start-up: wait until every configured vehicle has been heard (HEARTBEAT and LOCAL_POSITION_NED) and
+ask for the position stream at ``link.telemetry_hz``. A vehicle in another mode than GUIDED is
+re-acquired (DO_SET_MODE GUIDED, arm if needed) only with ``fleet.reacquire``; without it the service
+says which vehicle is in which mode and waits (a failsafe is never silently overridden) until the
+start-up timeout. Then the formation starts from the measured states (the leader circle through the
+leader's position and velocity).
+
+Each tick: liveness -> :class:`FormationLoop` (observers, law, setpoints) -> a
+SET_POSITION_TARGET_LOCAL_NED per flown vehicle (position, velocity, acceleration feedforward, moved
+along its own motion to the send time when the tick is late) -> scenario actions due -> tick hooks
+(the :class:`TickSnapshot` seam). SIGINT/SIGTERM (``stop``) end the tick: nothing more is sent, the
+tlog is closed complete.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.control import topology as topo
+from gcs.links.fleet_link import FleetLink, FleetLinkError
+from gcs.service.config import ServeConfig
+from gcs.service.formation_loop import FormationLoop, Setpoint, TickSnapshot
+from gcs.service.recorder import RunRecorder
+from gcs.service.requests import MessageWaiter, RequestError, arm, set_message_interval, set_mode, set_param
+from gcs.service.scenario import InjectFault, InjectSaturation, ScenarioPlan, SetParam, SetTopology
+from gcs.service.security_driver import SecurityDriver
+from protocol import ardupilot, sim_params
+from protocol.link import DeadlineScheduler
+from protocol.mavlink import mavlink2
+from protocol.net import parse_host_port
+
+__all__ = ["LiveService", "ServiceError", "TickStats"]
+
+log = logging.getLogger("gcs.service")
+
+_TYPE_MASK = int(ardupilot.TYPE_MASK_POS_VEL_ACC)
+_MSG_LOCAL_POSITION_NED = 32
+
+
+class ServiceError(RuntimeError):
+    """The service cannot start or go on (the message says why and what to do)."""
+
+
+class _Done(Exception):
+    """The run's duration is over (or stop was requested)."""
+
+
+@dataclass
+class TickStats:
+    """Tick timing: lateness (start after the deadline) and compute+send time, both in s."""
+
+    ticks: int = 0
+    late: int = 0
+    skipped: int = 0
+    lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=30_000))
+    compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=30_000))
+
+    def percentiles_ms(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for name, data in (("lateness", self.lateness_s), ("compute", self.compute_s)):
+            if data:
+                arr = np.asarray(data) * 1e3
+                out[f"{name}_p50_ms"] = float(np.percentile(arr, 50))
+                out[f"{name}_p99_ms"] = float(np.percentile(arr, 99))
+                out[f"{name}_max_ms"] = float(arr.max())
+        return out
+
+
+TickHook = Callable[[TickSnapshot], None]
+
+
+class LiveService:
+    """See the module docstring. ``run()`` returns the process exit code (0 on a clean stop)."""
+
+    def __init__(
+        self,
+        cfg: ServeConfig,
+        *,
+        signing_key: bytes | None = None,
+        scenario: ScenarioPlan | None = None,
+        duration_s: float | None = None,
+        tlog_path: Path | None = None,
+        say: Callable[[str], None] = print,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.cfg = cfg
+        self.say = say
+        self.clock = clock
+        self.wall_clock = wall_clock
+        self.scenario = scenario
+        self.duration_s = scenario.duration_s if duration_s is None and scenario is not None else duration_s
+        sysids = cfg.fleet.sysids
+        lk = cfg.link
+        self.link = FleetLink(
+            sysids, listen=parse_host_port(lk.listen, allow_port_zero=True), gcs_sysid=lk.gcs_sysid,
+            gcs_compid=lk.gcs_compid, signing_key=signing_key,
+            forward=parse_host_port(lk.forward) if lk.forward else None, tlog_path=tlog_path,
+            link_timeout_s=lk.link_timeout_s, link_recover_s=lk.link_recover_s, clock=clock,
+            wall_clock=wall_clock,
+        )
+        self.waiter = MessageWaiter()
+        self.link.on_message = self.waiter.feed
+        ctl = cfg.control
+        n = len(sysids) - 1
+        start_top = scenario.initial_topology if scenario is not None else topo.preset(ctl.topology, n)
+        self.loop = FormationLoop(
+            sysids, offsets_ne_m=ctl.offsets_ne_m(len(sysids) - 1), topology=start_top,
+            omega_rad_s=ctl.omega_rad_s, radius_m=ctl.radius_m, rate_hz=ctl.rate_hz,
+            lambda_interval=ctl.lambda_interval, setpoint_mode=ctl.setpoint_mode, do_gain=ctl.do_gain,
+            link_timeout_s=lk.link_timeout_s,
+        )
+        self.stats = TickStats()
+        self.recorder = RunRecorder(len(sysids))
+        self.hooks: list[TickHook] = []
+        self.t0_mono: float | None = None  # formation start (tick 0's deadline)
+        self._pending_actions = deque(scenario.actions) if scenario is not None else deque()
+        self._background: set[asyncio.Task[Any]] = set()
+        self._stopping = False
+        self.last_snapshot: TickSnapshot | None = None
+        # a scenario drives the graph itself (gcs compare); otherwise the schema does
+        self.security: SecurityDriver | None = None
+        if cfg.security.enabled and scenario is None:
+            self.security = SecurityDriver(cfg, self.loop, self.link.views, set_mode=self._command_mode,
+                                           spawn=self._spawn, on_decision=self._on_decision, clock=clock)
+        self.decision_sinks: list[Callable[[Any], None]] = []
+
+    # ------------------------------------------------------------------------------- run
+    async def run(self, stop: asyncio.Event | None = None,
+                  on_ready: Callable[[LiveService], None] | None = None) -> int:
+        stop = stop if stop is not None else asyncio.Event()
+        await self.link.open()
+        try:
+            host, port = self.link.local_addr
+            fwd = self.cfg.link.forward
+            self.say(f"gcs: listening udp {host}:{port} for vehicles {self.cfg.fleet.sysids}"
+                     + (f", forwarding to udp {fwd}" if fwd else ", no forwarding"))
+            if on_ready is not None:
+                on_ready(self)
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(self.link.serve(), name="link")
+                    tg.create_task(self._heartbeats(), name="heartbeat")
+                    tg.create_task(self._status_lines(), name="status")
+                    tg.create_task(self._main(), name="main")
+                    tg.create_task(self._stop_waiter(stop), name="stop")
+            except* _Done:
+                pass
+            except* (ServiceError, FleetLinkError) as eg:
+                raise eg.exceptions[0] from None  # one clear error for the caller, not a group
+        finally:
+            self._stopping = True
+            for task in list(self._background):
+                task.cancel()
+            self.link.close()
+        return 0
+
+    async def _stop_waiter(self, stop: asyncio.Event) -> None:
+        await stop.wait()
+        raise _Done
+
+    async def _heartbeats(self) -> None:
+        period = 1.0 / self.cfg.link.heartbeat_hz
+        while True:
+            self.link.heartbeat()
+            await asyncio.sleep(period)
+
+    async def _status_lines(self) -> None:
+        while True:
+            await asyncio.sleep(self.cfg.status.interval_s)
+            self.say(self.status_line())
+
+    def status_line(self) -> str:
+        snap = self.last_snapshot
+        if snap is None:
+            heard = sum(1 for v in self.link.views.values() if v.heartbeats)
+            return f"gcs: waiting for vehicles: {heard}/{len(self.link.views)} heard"
+        up = sum(1 for v in snap.vehicles if v.link_up)
+        worst = max(snap.vehicles, key=lambda v: math.hypot(*v.error_m))
+        p = self.stats.percentiles_ms()
+        return (f"gcs t={snap.t_s:.1f}s: {up}/{len(snap.vehicles)} vehicles up, worst error "
+                f"{math.hypot(*worst.error_m):.2f} m (sysid {worst.sysid}), ACE {snap.ace:.2f}, tick "
+                f"lateness p99 {p.get('lateness_p99_ms', 0.0):.1f} ms, "
+                f"late {self.stats.late}/{self.stats.ticks}")
+
+    # ---------------------------------------------------------------------------- start-up
+    async def _main(self) -> None:
+        await self._acquire()
+        await self._ticks()
+        raise _Done
+
+    async def _acquire(self) -> None:
+        cfg = self.cfg
+        deadline = self.clock() + cfg.fleet.startup_timeout_s
+        views = self.link.views
+        told: set[tuple[int, int]] = set()
+        requested: set[int] = set()
+        while True:
+            missing = [s for s, v in views.items() if v.heartbeats == 0 or v.sample is None]
+            for s in views:
+                if s not in missing and s not in requested:
+                    requested.add(s)
+                    self._spawn(self._ask_stream(s))
+            not_guided = [s for s, v in views.items()
+                          if s not in missing and v.mode != ardupilot.PlaneMode.GUIDED]
+            if not missing and not not_guided:
+                break
+            if cfg.fleet.reacquire and not_guided:
+                await asyncio.gather(*(self._reacquire(s) for s in not_guided))
+                continue
+            for s in not_guided:
+                key = (s, int(views[s].mode or -1))
+                if key not in told:
+                    told.add(key)
+                    self.say(f"gcs: vehicle {s} is in {views[s].mode_name}, not GUIDED: not flying it "
+                             "(--reacquire takes it back)")
+            if self.clock() > deadline:
+                parts = []
+                if missing:
+                    parts.append(f"vehicles {missing} not heard on udp {self.cfg.link.listen} "
+                                 "(is vehicle-sim --out pointing here?)")
+                if not_guided:
+                    parts.append("vehicles " + ", ".join(f"{s} ({views[s].mode_name})" for s in not_guided)
+                                 + " not in GUIDED (pass --reacquire to take them back)")
+                raise ServiceError(f"start-up timed out after {cfg.fleet.startup_timeout_s:g} s: "
+                                   + "; ".join(parts))
+            await asyncio.sleep(0.05)
+        self.say(f"gcs: {len(views)} vehicles acquired in GUIDED: "
+                 + ", ".join(f"{s}@{v.addr[0]}:{v.addr[1]}" for s, v in views.items() if v.addr))
+
+    async def _ask_stream(self, sysid: int) -> None:
+        try:
+            await set_message_interval(self.link, self.waiter, sysid, _MSG_LOCAL_POSITION_NED,
+                                       self.cfg.link.telemetry_hz)
+        except RequestError as exc:
+            log.warning("%s", exc)
+
+    async def _reacquire(self, sysid: int) -> None:
+        view = self.link.views[sysid]
+        try:
+            if not view.armed:
+                await arm(self.link, self.waiter, sysid)
+            await set_mode(self.link, self.waiter, sysid, int(ardupilot.PlaneMode.GUIDED))
+            view.mode = int(ardupilot.PlaneMode.GUIDED)  # acknowledged; the next HEARTBEAT confirms
+            self.say(f"gcs: vehicle {sysid} re-acquired in GUIDED")
+        except RequestError as exc:
+            self.say(f"gcs: vehicle {sysid}: {exc}")
+
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.create_task(coro)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+
+    # -------------------------------------------------------------------------------- ticks
+    async def _ticks(self) -> None:
+        period = 1.0 / self.cfg.control.rate_hz
+        sched = DeadlineScheduler(period, self.clock, max_lag_s=2.0 * period)
+        sched.restart()
+        st = self.stats
+        end = self.duration_s
+        views = self.link.views
+        while True:
+            delay = sched.delay()
+            await asyncio.sleep(delay if delay > 0 else 0)
+            deadline = sched.next_deadline
+            now = self.clock()
+            if self.t0_mono is None:  # the formation's t = 0 is the first tick's deadline
+                self.t0_mono = deadline
+                self.loop.start(views, deadline)
+                self.say(f"gcs: formation started: leader {self.cfg.fleet.leader}, followers "
+                         f"{self.cfg.fleet.followers}, topology {self.loop.topology.name}, circle centre "
+                         f"(N, E) = ({self.loop.centre_ne[0]:.1f}, {self.loop.centre_ne[1]:.1f}) m")
+            t_s = deadline - self.t0_mono
+            if end is not None and t_s > end + 1e-9:
+                return
+            self.link.update_liveness(now)
+            setpoints, snap = self.loop.tick(t_s, deadline, views)
+            for sp in setpoints:
+                self.link.send(sp.sysid, self._setpoint_msg(sp.extrapolated(self.clock()), t_s))
+            self.recorder.record(snap)
+            self.last_snapshot = snap
+            self._run_actions(t_s)
+            if self.security is not None:
+                self.security.tick(snap)
+            for hook in self.hooks:
+                hook(snap)
+            st.ticks += 1
+            st.lateness_s.append(max(0.0, now - deadline))
+            st.compute_s.append(self.clock() - now)
+            sched.step_done()
+            st.late, st.skipped = sched.late, sched.skipped
+
+    async def _command_mode(self, sysid: int, mode: int) -> None:
+        try:
+            await set_mode(self.link, self.waiter, sysid, mode)
+            self.say(f"gcs: vehicle {sysid} commanded to {ardupilot.mode_name(mode)}")
+        except RequestError as exc:
+            self.say(f"gcs: {exc}")
+
+    def _on_decision(self, d: Any) -> None:
+        self.say(f"gcs t={d.t_s:.2f}s: {d.kind}: {d.reason}")
+        for sink in self.decision_sinks:
+            sink(d)
+
+    def _setpoint_msg(self, sp: Setpoint, t_s: float) -> Any:
+        return mavlink2.MAVLink_set_position_target_local_ned_message(
+            int(t_s * 1000) & 0xFFFFFFFF, sp.sysid, ardupilot.VEHICLE_COMPID, mavlink2.MAV_FRAME_LOCAL_NED,
+            _TYPE_MASK, *sp.pos_ned_m, *sp.vel_ned_mps, *sp.acc_ned_mps2, sp.yaw_rad, 0.0)
+
+    # ------------------------------------------------------------------------------ scenario
+    def _run_actions(self, t_s: float) -> None:
+        q = self._pending_actions
+        while q and q[0].t_s <= t_s + 1e-9:
+            act = q.popleft().action
+            if isinstance(act, SetTopology):
+                self.loop.set_topology(act.topology)
+                self.say(f"gcs t={t_s:.2f}s: topology {act.topology.name}, eigenvalues "
+                         f"{np.round(act.topology.eigenvalues(), 3).tolist()}")
+            elif isinstance(act, InjectFault):
+                origin = self._vehicle_time_at_start(act.sysid)
+                self._spawn(self._write_params(act.sysid, sim_params.fault_params(act.fault, origin), t_s))
+            elif isinstance(act, InjectSaturation):
+                self._spawn(self._write_params(act.sysid, sim_params.saturation_params(act.saturation), t_s))
+            elif isinstance(act, SetParam):
+                self._spawn(self._write_params(act.sysid, [(act.name, act.value)], t_s))
+
+    def _vehicle_time_at_start(self, sysid: int) -> float:
+        off = self.link.views[sysid].time_offset_s
+        if off is None or self.t0_mono is None:
+            return 0.0
+        return self.t0_mono + off
+
+    async def _write_params(self, sysid: int, writes: list[tuple[str, float]], t_s: float) -> None:
+        try:
+            for name, value in writes:
+                await set_param(self.link, self.waiter, sysid, name, value)
+            self.say(f"gcs t={t_s:.2f}s: vehicle {sysid}: " + ", ".join(f"{n}={v:g}" for n, v in writes))
+        except RequestError as exc:
+            self.say(f"gcs t={t_s:.2f}s: {exc}")
+
+    # ------------------------------------------------------------------------------ results
+    def result(self) -> dict[str, Any]:
+        """The run's figures: tick statistics, link counters, and the record's ACE."""
+        out: dict[str, Any] = {"ticks": self.stats.ticks, "late_ticks": self.stats.late,
+                               "skipped_ticks": self.stats.skipped, **self.stats.percentiles_ms(),
+                               "link": self.link.counters.as_dict()}
+        with contextlib.suppress(ValueError):
+            window = self.scenario.window_s if self.scenario is not None else None
+            out["ace"] = self.recorder.ace(self.cfg.fleet.sysids, window)
+        return out
