@@ -130,6 +130,8 @@ class FleetLink:
         self._tool: _Tool | None = None
         #: Called with (sysid, msg, t_s) for every accepted message (after the view is updated).
         self.on_message: Callable[[int, Any, float], None] | None = None
+        #: Link state changes (sysid, "up" | "lost", t_s), drained by the owner.
+        self.link_events: list[tuple[int, str, float]] = []
 
     # --------------------------------------------------------------------------- lifecycle
     @property
@@ -210,7 +212,8 @@ class FleetLink:
             view.addr = addr
             if self._tlog is not None:
                 self._tlog.write(bytes(msg.get_msgbuf()), self.wall_clock())
-            view.handle(msg, t)
+            if view.handle(msg, t):
+                self.link_events.append((sysid, "up", t))
             cb = self.on_message
             if cb is not None:
                 cb(sysid, msg, t)
@@ -318,4 +321,10 @@ class FleetLink:
 
     def update_liveness(self, t_s: float) -> list[int]:
         """Advance every vehicle's liveness to ``t_s``; the sysids whose link was just lost."""
-        return [s for s, v in self.views.items() if v.liveness.update(t_s)]
+        lost = [s for s, v in self.views.items() if v.liveness.update(t_s)]
+        self.link_events.extend((s, "lost", t_s) for s in lost)
+        return lost
+
+    def drain_link_events(self) -> list[tuple[int, str, float]]:
+        out, self.link_events = self.link_events, []
+        return out

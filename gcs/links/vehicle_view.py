@@ -21,7 +21,7 @@ from gcs.links.liveness import Liveness
 from protocol import ardupilot
 from protocol.link import LinkQuality
 
-__all__ = ["PositionSample", "VehicleView"]
+__all__ = ["ClockOffset", "PositionSample", "VehicleView"]
 
 Addr = tuple[str, int]
 
@@ -31,18 +31,45 @@ _MAV_STATE_CRITICAL = 5
 
 @dataclass(frozen=True)
 class PositionSample:
-    """One LOCAL_POSITION_NED: NED position (m) and velocity (m/s), the vehicle's time_boot_ms, and the
-    ground station's clock when it arrived (s)."""
+    """One LOCAL_POSITION_NED: NED position (m) and velocity (m/s), the vehicle's time_boot_ms, the ground
+    station's clock when it arrived (``rx_s``) and when it was taken (``t_s``, on the same clock: the
+    vehicle's time mapped with :class:`ClockOffset`), s."""
 
     pos_ned_m: tuple[float, float, float]
     vel_ned_mps: tuple[float, float, float]
     time_boot_ms: int
     rx_s: float
+    t_s: float
 
     def extrapolated_ne(self, t_s: float) -> tuple[float, float]:
-        """Horizontal position (north, east) extrapolated with the sample's velocity to ``t_s``, m."""
-        dt = t_s - self.rx_s
+        """Horizontal position (north, east) moved with the sample's velocity to ``t_s``, m."""
+        dt = t_s - self.t_s
         return (self.pos_ned_m[0] + self.vel_ned_mps[0] * dt, self.pos_ned_m[1] + self.vel_ned_mps[1] * dt)
+
+
+class ClockOffset:
+    """Ground-station time minus vehicle time, from the samples' arrival times: the smallest
+    ``rx - time_boot`` seen (the least delayed sample), allowed to grow by ``drift_per_s`` per second so
+    it follows a slowly drifting clock. Dating a sample by the vehicle's own time instead of its arrival
+    keeps network jitter (0-20 ms at 31 m/s: up to 0.6 m) out of the position the observers get."""
+
+    __slots__ = ("_last_rx", "drift_per_s", "offset_s")
+
+    def __init__(self, drift_per_s: float = 1e-3) -> None:
+        self.drift_per_s = drift_per_s
+        self.offset_s: float | None = None
+        self._last_rx: float | None = None
+
+    def update(self, vehicle_t_s: float, rx_s: float) -> float:
+        cand = rx_s - vehicle_t_s
+        off = self.offset_s
+        if off is None or self._last_rx is None or cand - off > 1.0:
+            off = cand  # first sample, or the vehicle's clock restarted (a reboot): start again
+        else:
+            off = min(cand, off + self.drift_per_s * max(0.0, rx_s - self._last_rx))
+        self.offset_s = off
+        self._last_rx = rx_s
+        return off
 
 
 @dataclass
@@ -62,6 +89,7 @@ class VehicleView:
     acks: dict[int, tuple[int, float]] = field(default_factory=dict)  # command -> (result, t_s)
     params: dict[str, tuple[float, float]] = field(default_factory=dict)  # name -> (value, t_s)
     statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=20))
+    clock: ClockOffset = field(default_factory=ClockOffset)
 
     @property
     def mode_name(self) -> str:
@@ -74,18 +102,19 @@ class VehicleView:
 
     @property
     def time_offset_s(self) -> float | None:
-        """Vehicle time minus ground-station time (s), from the last position sample's time_boot_ms
-        (ms resolution, plus the loopback transit time)."""
-        s = self.sample
-        return None if s is None else s.time_boot_ms / 1000.0 - s.rx_s
+        """Vehicle time minus ground-station time (s), from the samples' time_boot_ms (ms resolution)."""
+        off = self.clock.offset_s
+        return None if off is None else -off
 
-    def handle(self, msg: Any, t_s: float) -> None:
-        """A valid message from this vehicle (any component), received at ``t_s``."""
+    def handle(self, msg: Any, t_s: float) -> bool:
+        """A valid message from this vehicle (any component), received at ``t_s``; True when it brought
+        the link (back) up."""
         self.quality.on_message(t_s, msg.get_seq())
-        self.liveness.on_message(t_s)
+        came_up = self.liveness.on_message(t_s)
         fn = _HANDLERS.get(msg.get_type())
         if fn is not None:
             fn(self, msg, t_s)
+        return came_up
 
 
 def _heartbeat(v: VehicleView, msg: Any, t_s: float) -> None:
@@ -101,8 +130,10 @@ def _local_position(v: VehicleView, msg: Any, t_s: float) -> None:
     vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
     if not all(math.isfinite(float(x)) for x in vals):
         return  # never feed NaN into the observers
+    tb = int(msg.time_boot_ms)
+    taken = tb / 1000.0 + v.clock.update(tb / 1000.0, t_s)
     v.sample = PositionSample((float(msg.x), float(msg.y), float(msg.z)),
-                              (float(msg.vx), float(msg.vy), float(msg.vz)), int(msg.time_boot_ms), t_s)
+                              (float(msg.vx), float(msg.vy), float(msg.vz)), tb, t_s, taken)
 
 
 def _named_value(v: VehicleView, msg: Any, t_s: float) -> None:

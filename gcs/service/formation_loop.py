@@ -218,7 +218,7 @@ class FormationLoop:
             if sample is not None:
                 # a stale sample is moved along its velocity at most link_timeout_s: a lost vehicle's
                 # error then stays what it was when it went silent, not a straight-line guess
-                when = min(t_mono_s, sample.rx_s + self.link_timeout_s) if not fresh else t_mono_s
+                when = min(t_mono_s, sample.t_s + self.link_timeout_s) if not fresh else t_mono_s
                 pos[i] = sample.extrapolated_ne(when)
             else:
                 pos[i] = self.ctl.out.position(self.ctl.xhat[i]) + self.centre_ne

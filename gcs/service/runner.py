@@ -141,6 +141,7 @@ class LiveService:
             self.security = SecurityDriver(cfg, self.loop, self.link.views, set_mode=self._command_mode,
                                            spawn=self._spawn, on_decision=self._on_decision, clock=clock)
         self.decision_sinks: list[Callable[[Any], None]] = []
+        self.link_sinks: list[Callable[[int, str, float], None]] = []
 
     # ------------------------------------------------------------------------------- run
     async def run(self, stop: asyncio.Event | None = None,
@@ -291,6 +292,7 @@ class LiveService:
             if end is not None and t_s > end + 1e-9:
                 return
             self.link.update_liveness(now)
+            self._report_links(t_s)
             setpoints, snap = self.loop.tick(t_s, deadline, views)
             for sp in setpoints:
                 self.link.send(sp.sysid, self._setpoint_msg(sp.extrapolated(self.clock()), t_s))
@@ -306,6 +308,17 @@ class LiveService:
             st.compute_s.append(self.clock() - now)
             sched.step_done()
             st.late, st.skipped = sched.late, sched.skipped
+
+    def _report_links(self, t_s: float) -> None:
+        for sysid, state, t in self.link.drain_link_events():
+            lv = self.link.views[sysid].liveness
+            if state == "lost":
+                silent = t - lv.last_s if lv.last_s is not None else math.inf
+                self.say(f"gcs t={t_s:.2f}s: vehicle {sysid} link lost (silent {silent:.3f} s)")
+            else:
+                self.say(f"gcs t={t_s:.2f}s: vehicle {sysid} link up")
+            for sink in self.link_sinks:
+                sink(sysid, state, t)
 
     async def _command_mode(self, sysid: int, mode: int) -> None:
         try:
