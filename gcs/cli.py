@@ -13,11 +13,45 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
+import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
+
+
+# Accepted ranges of the synthesis numbers, checked at the edge (argparse) so that inf, nan and
+# absurd magnitudes get one usage message instead of an exception deep in the design. Eigenvalues
+# of H: a valid graph of up to 200 followers has lambda in (0, ~400]; 1e-3..1e3 keeps the LMI's
+# numbers within a few decades of each other. Rates: 1e-3 1/s is a 1000 s time constant (longer than
+# any scenario); 1e4 rad/s is 60x the 50 Hz tick's Nyquist rate, far past anything a sampled loop
+# can use. Within these, the pole disk's center - radius (the decay rate) stays representable.
+_LAMBDA_RANGE = (1e-3, 1e3)
+_RATE_RANGE = (1e-3, 1e4)
+
+
+def _bounded_float(name: str, lo: float, hi: float, unit: str) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(x) and lo <= x <= hi):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number in [{lo:g}, {hi:g}] {unit}, got {text}")
+        return x
+
+    parse.__name__ = name  # argparse names the type in its messages
+    return parse
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line (one message, exit 2); ``--help`` still prints the usage."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _progress(msg: str) -> None:
@@ -55,7 +89,9 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         doc["observer_method"] = obs.method
         if diag is not None:
             doc["paper_lmi"] = {"status": diag.status, "feasible": diag.feasible, "reason": diag.reason}
-        print(json.dumps(doc, indent=2))
+        from gcs.offline.table3 import dumps
+
+        print(dumps(doc))
     else:
         print(f"FRFTC design on lambda in [{lo:g}, {hi:g}]: status {design.status}, ok {design.ok}")
         print(
@@ -63,7 +99,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         )
         print(f"  gain bound: {design.gain_bound.description()}")
         print("  K =\n" + _indent(np.array2string(np.asarray(design.K), precision=5, suppress_small=True)))
-        print(f"  observer ({obs.method}), poles {[complex(p) for p in obs.poles]}")
+        print(f"  observer ({obs.method}), poles [{', '.join(_fmt_pole(p) for p in obs.poles)}]")
         print("  L =\n" + _indent(np.array2string(np.asarray(obs.L), precision=5, suppress_small=True)))
         if diag is not None:
             print(f"Theorem 2 LMI (25) as printed: status {diag.status}, feasible {diag.feasible}")
@@ -72,6 +108,14 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         _err(f"FRFTC synthesis not usable: status {design.status!r}, ok {design.ok}")
         return 1
     return 0
+
+
+def _fmt_pole(p: complex) -> str:
+    """A real pole as a real number (``-3``, not ``(-3+0j)``); a complex one as ``-1.2+3.4j``."""
+    z = complex(p)
+    if abs(z.imag) <= 1e-12 * max(1.0, abs(z)):
+        return f"{z.real:.6g}"
+    return f"{z.real:.6g}{z.imag:+.6g}j"
 
 
 def _indent(s: str) -> str:
@@ -135,18 +179,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 # --- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gcs", description="FRFTC fixed-wing formation ground station")
+    p = _Parser(prog="gcs", description="FRFTC fixed-wing formation ground station")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
     s = sub.add_parser("synth", help="synthesize the FRFTC gain and the observer")
     s.add_argument("--json", action="store_true", help="print the design as JSON")
     s.add_argument("--paper-lmi", action="store_true", help="also diagnose Theorem 2's LMI as printed")
-    s.add_argument("--lambda-lo", type=float, default=0.1, metavar="X", help="lower end of lambda (0.1)")
-    s.add_argument("--lambda-hi", type=float, default=5.5, metavar="Y", help="upper end of lambda (5.5)")
-    s.add_argument("--decay-rate", type=float, default=None, metavar="R",
+    lam = _bounded_float("lambda", *_LAMBDA_RANGE, "(eigenvalue of H)")
+    rate = _bounded_float("rate", *_RATE_RANGE, "1/s")
+    s.add_argument("--lambda-lo", type=lam, default=0.1, metavar="X", help="lower end of lambda (0.1)")
+    s.add_argument("--lambda-hi", type=lam, default=5.5, metavar="Y", help="upper end of lambda (5.5)")
+    s.add_argument("--decay-rate", type=rate, default=None, metavar="R",
                    help="gain bound: closed-loop decay rate > R 1/s (default 0.1)")
-    s.add_argument("--max-rate", type=float, default=None, metavar="R",
+    s.add_argument("--max-rate", type=rate, default=None, metavar="R",
                    help="gain bound: closed-loop poles within R rad/s (default 24); a wider lambda "
                         "interval needs a slower decay and/or a faster bound")
     s.set_defaults(func=_cmd_synth)

@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from gcs import cli
 
 
@@ -33,3 +35,44 @@ def test_closed_stdout_gives_no_traceback() -> None:
     )
     assert "Traceback" not in proc.stderr and "BrokenPipeError" not in proc.stderr, proc.stderr
     assert "rc=141" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--lambda-hi", "inf"],
+        ["--lambda-lo", "nan"],
+        ["--lambda-hi", "1e300"],
+        ["--max-rate", "inf"],
+        ["--max-rate", "1e300"],
+        ["--max-rate", "nan"],
+        ["--decay-rate=-inf"],
+        ["--decay-rate", "1e-300"],
+    ],
+)
+def test_non_finite_or_absurd_numbers_are_one_usage_error(
+    argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Validated at the edge: one line naming the option and the accepted range, exit 2."""
+    assert cli.main(["synth", *argv]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert argv[0].split("=")[0] in err and "Traceback" not in err
+
+
+def test_observer_poles_print_as_real_numbers(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["synth"]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if "observer" in ln)
+    assert "j" not in line.split("poles", 1)[1], line
+    assert "[-3, -3.5, -4, -4.5]" in line, line
+
+
+def test_json_numbers_carry_no_float_noise(capsys: pytest.CaptureFixture[str]) -> None:
+    """`"lam": 1.1800000000000002` -> `1.18`: floats are written with 12 significant digits."""
+    assert cli.main(["synth", "--json"]) == 0
+    text = capsys.readouterr().out
+    doc = json.loads(text)
+    lams = [p["lam"] for p in doc["recheck"]]
+    assert 1.18 in lams and 0.37 in lams
+    assert "00000000" not in text and "99999999" not in text

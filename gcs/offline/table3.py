@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,28 @@ from typing import Any
 from gcs.offline.config import FIGURE_SCENARIOS, TABLE3_ROWS, ScenarioConfig, shipped_scenario
 from gcs.offline.paper import paper_row
 from gcs.offline.simulator import BatchResult, Progress, rows_of, run_scenarios
+
+
+def json_safe(obj: Any, digits: int = 12) -> Any:
+    """``obj`` with every float written to ``digits`` significant digits (``1.1800000000000002`` ->
+    ``1.18``: the tail is float noise, not information) and every non-finite float as ``None``
+    (JSON has no NaN or Infinity). numpy scalars and arrays become plain numbers and lists."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v, digits) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v, digits) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, str):  # numpy array or scalar
+        return json_safe(obj.tolist(), digits)
+    if isinstance(obj, bool) or obj is None or isinstance(obj, int | str):
+        return obj
+    if isinstance(obj, float):
+        return float(f"{obj:.{digits}g}") if math.isfinite(obj) else None
+    return obj
+
+
+def dumps(obj: Any) -> str:
+    """Strict JSON (``allow_nan=False``) of :func:`json_safe` ``(obj)``, indented."""
+    return json.dumps(json_safe(obj), indent=2, allow_nan=False)
 
 
 def table3_scenarios() -> list[ScenarioConfig]:
@@ -97,12 +120,12 @@ def write_rows(out: Path, rows: Sequence[dict[str, Any]], stem: str = "table3") 
         for r in rows:
             w.writerow([r["method"], r["scenario"], *(repr(r["entries"][n]) for n in names), repr(r["ace"])])
     js = out / f"{stem}.json"
-    js.write_text(json.dumps({"rows": list(rows)}, indent=2))
+    js.write_text(dumps({"rows": list(rows)}))
     return [md, cmp_md, cs, js]
 
 
 def write_result(out: Path, rows: Sequence[dict[str, Any]], scenario: ScenarioConfig) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     p = out / "result.json"
-    p.write_text(json.dumps({"scenario": scenario.model_dump(mode="json"), "rows": list(rows)}, indent=2))
+    p.write_text(dumps({"scenario": scenario.model_dump(mode="json"), "rows": list(rows)}))
     return p
