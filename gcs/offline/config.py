@@ -41,11 +41,21 @@ import math
 import tomllib
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class FieldError(ValueError):
+    """A cross-field check that failed, naming the field it blames (relative to the model that
+    raises it): pydantic reports a model validator's error at the model's own location (``<root>``
+    for the scenario), so :func:`load_scenario` appends ``field`` to that location."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 class Method(StrEnum):
@@ -84,11 +94,11 @@ class SimConfig(_Frozen):
     def _window(self) -> SimConfig:
         t0, t1 = self.window_s
         if not (0.0 <= t0 < t1):
-            raise ValueError(f"window_s must satisfy 0 <= t0 < t1, got {self.window_s}")
+            raise FieldError("window_s", f"must satisfy 0 <= t0 < t1, got {self.window_s}")
         if t1 > self.duration_s + 1e-9:
-            raise ValueError(f"window_s end {t1} s is after duration_s {self.duration_s} s")
+            raise FieldError("window_s", f"end {t1} s is after duration_s {self.duration_s} s")
         if self.duration_s / self.dt_s > 2_000_000:
-            raise ValueError("duration_s / dt_s exceeds 2e6 steps")
+            raise FieldError("duration_s", "duration_s / dt_s exceeds 2e6 steps")
         return self
 
 
@@ -162,7 +172,7 @@ class FormationConfig(_Frozen):
     @model_validator(mode="after")
     def _h(self) -> FormationConfig:
         if self.h is not None and (len(self.h) != self.n_followers or any(len(r) != 4 for r in self.h)):
-            raise ValueError(f"h must have n_followers = {self.n_followers} rows of 4")
+            raise FieldError("h", f"must have n_followers = {self.n_followers} rows of 4")
         return self
 
 
@@ -216,7 +226,7 @@ class FaultConfig(_Frozen):
     @model_validator(mode="after")
     def _sat(self) -> FaultConfig:
         if not all(lo < hi for lo, hi in zip(self.saturation_lo, self.saturation_hi, strict=True)):
-            raise ValueError("saturation_lo must be below saturation_hi")
+            raise FieldError("saturation_lo", "must be below saturation_hi")
         return self
 
 
@@ -254,13 +264,15 @@ class ScenarioConfig(_Frozen):
         f = self.faults
         for i in f.faulted_followers:
             if i > n:
-                raise ValueError(f"faulted follower {i} > n_followers {n}")
+                raise FieldError("faults.faulted_followers", f"faulted follower {i} > n_followers {n}")
         if 7 in self.table2 and f.link_loss_follower > n:
-            raise ValueError(f"link_loss_follower {f.link_loss_follower} > n_followers {n}")
+            raise FieldError(
+                "faults.link_loss_follower", f"follower {f.link_loss_follower} > n_followers {n}"
+            )
         if f.cut_follower is not None and f.cut_follower > n:
-            raise ValueError(f"cut_follower {f.cut_follower} > n_followers {n}")
+            raise FieldError("faults.cut_follower", f"follower {f.cut_follower} > n_followers {n}")
         if self.sim.duration_s < self.sim.window_s[1] - 1e-9:
-            raise ValueError("duration shorter than the ACE window")
+            raise FieldError("sim.duration_s", "duration shorter than the ACE window")
         return self
 
     @property
@@ -277,8 +289,17 @@ class ScenarioFileError(ValueError):
     """A scenario file that cannot be read, parsed or validated; the message names file and field."""
 
 
-def _loc(loc: tuple[int | str, ...]) -> str:
-    return ".".join(str(p) for p in loc) or "<root>"
+def _describe(e: Any) -> str:
+    """One pydantic error as ``field 'a.b': message``; a :class:`FieldError` adds its own field."""
+    loc = [str(p) for p in e["loc"]]
+    msg = str(e["msg"])
+    err = (e.get("ctx") or {}).get("error")
+    if isinstance(err, FieldError):
+        loc.append(err.field)
+        msg = str(err)
+    elif msg.startswith("Value error, "):
+        msg = msg[len("Value error, ") :]
+    return f"field '{'.'.join(loc) or '<scenario>'}': {msg}"
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:
@@ -297,7 +318,7 @@ def load_scenario(path: str | Path) -> ScenarioConfig:
     try:
         return ScenarioConfig.model_validate(data)
     except ValidationError as exc:
-        parts = [f"field '{_loc(e['loc'])}': {e['msg']}" for e in exc.errors()]
+        parts = [_describe(e) for e in exc.errors()]
         raise ScenarioFileError(f"{p}: invalid scenario: " + "; ".join(parts)) from None
 
 
