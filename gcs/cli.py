@@ -2,17 +2,17 @@
 
 * ``gcs synth [--json] [--paper-lmi] [--lambda-lo X --lambda-hi Y]`` - the FRFTC design;
 * ``gcs offline table3 --out DIR [--no-plots]`` - Table 3 (md/csv/json) and the figures;
-* ``gcs offline run SCENARIO.toml --out DIR [--no-plots]`` - one scenario file.
+* ``gcs offline run SCENARIO.toml --out DIR [--no-plots] [--allow-unstable]`` - one scenario file.
 
-Exit codes: 0 success, 1 design/solver failure, 2 usage or scenario-file error (one message on
-stderr naming the file and the field, never a traceback). Progress goes to stderr. New
+Exit codes: 0 success, 1 design/solver failure or a diverged run, 2 usage, scenario-file, output
+directory or gain-stability error (one message on stderr naming the file and the field, never a
+traceback), checked before anything is simulated. Progress goes to stderr. New
 subcommands (``gcs serve``) register with :func:`build_parser`'s subparsers.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -21,7 +21,6 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
-
 
 # Accepted ranges of the synthesis numbers, checked at the edge (argparse) so that inf, nan and
 # absurd magnitudes get one usage message instead of an exception deep in the design. Eigenvalues
@@ -40,7 +39,9 @@ def _bounded_float(name: str, lo: float, hi: float, unit: str) -> Callable[[str]
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
         if not (math.isfinite(x) and lo <= x <= hi):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number in [{lo:g}, {hi:g}] {unit}, got {text}")
+            raise argparse.ArgumentTypeError(
+                f"{name} must be a finite number in [{lo:g}, {hi:g}] {unit}, got {text}"
+            )
         return x
 
     parse.__name__ = name  # argparse names the type in its messages
@@ -123,10 +124,46 @@ def _indent(s: str) -> str:
 
 
 # --- offline -----------------------------------------------------------------------------------
+def _out_dir(arg: str) -> Path | None:
+    """Create ``--out`` and prove it is a writable directory before any work is done; ``None``
+    (after one message) when it is not: a run must not end in an OSError after minutes of work."""
+    out = Path(arg)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out, prefix=".gcs-write-check-"):
+            pass
+    except FileExistsError:
+        _err(f"--out {out}: exists and is not a directory")
+        return None
+    except OSError as exc:
+        _err(f"--out {out}: cannot create or write this directory: {exc.strerror or exc}")
+        return None
+    return out
+
+
+def _report_rows(rows: Sequence[dict[str, Any]]) -> int:
+    """Print one line per row; 1 (after one message) if a run diverged, else 0."""
+    diverged = []
+    for r in rows:
+        if r.get("diverged_at_s") is not None:
+            diverged.append(r)
+            print(f"{r['method']:6s} {r['scenario']}: diverged at t = {r['diverged_at_s']:.2f} s, no ACE")
+        else:
+            print(f"{r['method']:6s} {r['scenario']}: ACE {r['ace']:.4g}")
+    if diverged:
+        names = ", ".join(f"{r['method']} {r['scenario']}" for r in diverged)
+        _err(f"{len(diverged)} run(s) diverged ({names}); their numbers are null in the JSON")
+        return 1
+    return 0
+
+
 def _cmd_table3(args: argparse.Namespace) -> int:
     from gcs.offline import table3
+    from gcs.offline.checks import run_checked
 
-    out = Path(args.out)
+    out = _out_dir(args.out)
+    if out is None:
+        return 2
     t0 = time.perf_counter()
     _progress("Table 3: 6 rows x {FRFTC, FLQR} in one batch")
     batches, rows = table3.run_table3(_progress)
@@ -135,46 +172,49 @@ def _cmd_table3(args: argparse.Namespace) -> int:
     print(table3.to_markdown(rows))
     if not args.no_plots:
         from gcs.offline import plots
-        from gcs.offline.simulator import run_scenarios
 
         figs = table3.figure_scenarios()
         _progress(f"figure runs: {', '.join(s.name for s in figs)}")
-        fig_batches = run_scenarios(figs, _progress)
-        for b in batches:
-            files += plots.plot_batch(b, out, _progress, methods=("FRFTC",))
-        for b in fig_batches:
-            files += plots.plot_batch(b, out, _progress)
+        fig_batches, _ = run_checked(figs, _progress)
+        files += plots.plot_table3_figures(batches, fig_batches, out, _progress)
     _progress(f"wrote {len(files)} files to {out} in {time.perf_counter() - t0:.2f} s")
     return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from gcs.offline import table3
+    from gcs.offline.checks import UnstableGainError, run_checked
     from gcs.offline.config import ScenarioFileError, load_scenario
-    from gcs.offline.simulator import rows_of, run_scenarios
 
     try:
         cfg = load_scenario(args.scenario)
-        t0 = time.perf_counter()
-        batches = run_scenarios([cfg], _progress)
     except ScenarioFileError as exc:
         _err(str(exc))
+        return 2
+    out = _out_dir(args.out)
+    if out is None:
+        return 2
+    t0 = time.perf_counter()
+    try:
+        batches, rows = run_checked([cfg], _progress, allow_unstable=args.allow_unstable)
+    except UnstableGainError as exc:
+        _err(f"{args.scenario}: {exc}; refused (--allow-unstable simulates it anyway)")
         return 2
     except ValueError as exc:  # schedule / formation / topology errors found while building the runs
         _err(f"{args.scenario}: invalid scenario: {exc}")
         return 2
-    rows = rows_of(batches)
-    out = Path(args.out)
+    except RuntimeError as exc:  # a design that failed (e.g. an infeasible lambda_interval)
+        _err(f"{args.scenario}: {exc}")
+        return 1
     files = [table3.write_result(out, rows, cfg)]
-    for r in rows:
-        print(f"{r['method']:6s} {r['scenario']}: ACE {r['ace']:.4g}")
+    rc = _report_rows(rows)
     if not args.no_plots:
         from gcs.offline import plots
 
         for b in batches:
             files += plots.plot_batch(b, out, _progress)
     _progress(f"wrote {len(files)} files to {out} in {time.perf_counter() - t0:.2f} s")
-    return 0
+    return rc
 
 
 # --- parser ------------------------------------------------------------------------------------
@@ -208,6 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", help="scenario file (TOML)")
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    r.add_argument("--allow-unstable", action="store_true",
+                   help="simulate a gain that fails the stability check on the visited topologies "
+                        "(a diverging run is reported, exit 1)")
     r.set_defaults(func=_cmd_run)
     return p
 
@@ -226,8 +269,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         _err("interrupted")
         return 130
     except BrokenPipeError:  # `gcs synth | head`: the reader left; no traceback
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
 

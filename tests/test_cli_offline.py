@@ -103,3 +103,90 @@ def test_synth_json_and_paper_lmi(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["synth", "--paper-lmi"]) == 0
     out = capsys.readouterr().out
     assert "gamma" in out and "Theorem 2" in out and "reason" in out
+
+
+# --- output directory, checked before anything runs ----------------------------------------------
+@pytest.mark.parametrize("command", ["run", "table3"])
+def test_out_that_is_a_file_is_refused_before_running(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str
+) -> None:
+    target = tmp_path / "taken"
+    target.write_text("not a directory")
+    scen = [str(SCENARIO_DIR / "row_3_6.toml")] if command == "run" else []
+    assert main(["offline", command, *scen, "--out", str(target), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and str(target) in err and "not a directory" in err, err
+    assert "batch" not in err  # refused before simulating
+    assert target.read_text() == "not a directory"
+
+
+@pytest.mark.parametrize("out", ["/proc/nope", "/proc/self/nope/deeper"])
+def test_out_that_cannot_be_created_is_refused(out: str) -> None:
+    res = _gcs("offline", "table3", "--out", out, "--no-plots")
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr and out in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
+# --- explicit gains: checked against the visited spectra; divergence is reported as JSON null ----
+UNSTABLE = 'name = "unstable"\ntable2 = [1]\nmethods = ["FRFTC"]\n[control]\nK = [[10,0,0,0],[0,10,0,0]]\n'
+STABLE = (
+    'name = "handmade"\ntable2 = [1, 6]\nmethods = ["FRFTC"]\n[control]\nK = [[-10,0,-20,0],[0,-0.3,0,-1]]\n'
+)
+
+
+def _strict_json(text: str) -> object:
+    def _no_constant(name: str) -> object:
+        raise ValueError(f"not JSON: {name}")
+
+    return json.loads(text, parse_constant=_no_constant)
+
+
+def test_explicit_unstable_gain_is_refused(tmp_path: Path) -> None:
+    p = tmp_path / "unstable.toml"
+    p.write_text(UNSTABLE)
+    res = _gcs("offline", "run", str(p), "--out", str(tmp_path / "o"), "--no-plots")
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr and "RuntimeWarning" not in res.stderr
+    err = res.stderr.strip().splitlines()[-1]
+    # which eigenvalue of H (or the leader's lam = 1) and which closed-loop pole
+    assert "unstable.toml" in err and "lam = 1" in err and "leader" in err, err
+    assert "pole +5.605" in err and "--allow-unstable" in err, err
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_allowed_unstable_run_writes_valid_json_and_fails(tmp_path: Path) -> None:
+    p = tmp_path / "unstable.toml"
+    p.write_text(UNSTABLE)
+    out = tmp_path / "o"
+    res = subprocess.run(
+        [sys.executable, "-W", "error::RuntimeWarning", "-m", "gcs.cli", "offline", "run", str(p),
+         "--out", str(out), "--no-plots", "--allow-unstable"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert res.returncode == 1, res.stderr
+    assert "Traceback" not in res.stderr and "nan" not in res.stdout.lower(), res.stdout + res.stderr
+    assert "diverged" in res.stderr
+    doc = _strict_json((out / "result.json").read_text())
+    assert isinstance(doc, dict)
+    (row,) = doc["rows"]
+    assert row["ace"] is None and row["entries"]["F1_x"] is None
+    assert 0.0 < row["diverged_at_s"] < 40.0
+    assert row["stability"]["stable"] is False
+
+
+def test_explicit_stable_gain_runs(tmp_path: Path) -> None:
+    p = tmp_path / "handmade.toml"
+    p.write_text(STABLE)
+    assert main(["offline", "run", str(p), "--out", str(tmp_path / "o"), "--no-plots"]) == 0
+    (row,) = _strict_json((tmp_path / "o" / "result.json").read_text())["rows"]  # type: ignore[index]
+    assert row["diverged_at_s"] is None and row["ace"] > 0
+    assert row["stability"]["stable"] is True and row["stability"]["max_real_pole"] < 0
+
+
+def test_cross_field_error_names_the_field(tmp_path: Path) -> None:
+    p = tmp_path / "ff.toml"
+    p.write_text('name = "x"\n[faults]\nfaulted_followers = [9]\n')
+    res = _gcs("offline", "run", str(p), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2
+    assert "faults.faulted_followers" in res.stderr and "<root>" not in res.stderr, res.stderr

@@ -47,6 +47,13 @@ from protocol.faults import ActuatorFault, Saturation, apply_actuator
 F64 = NDArray[np.float64]
 Progress = Callable[[str], None]
 
+#: A run has diverged once any state (true, estimated, or the distributed observer's) leaves
+#: ``|.| < DIVERGENCE_LIMIT`` (m, m/s, rad; non-finite included): a thousand kilometres from a 200 m
+#: circle, nothing the run computes from then on means anything. Its histories from that step on are
+#: NaN, its row's numbers ``None`` and ``diverged_at_s`` the time [s] (checked every 10 steps).
+DIVERGENCE_LIMIT = 1e6
+_DIVERGENCE_EVERY = 10  # steps between checks (a check costs ~8 us, a step of 12 runs ~70 us)
+
 
 # --------------------------------------------------------------------------------------------
 # topology helpers
@@ -236,6 +243,7 @@ class BatchResult:
     sat_lo: F64  # (S, 2)
     sat_hi: F64  # (S, 2)
     sat_on: NDArray[np.bool_]  # (T, S, V)
+    diverged_at_s: F64  # (S,) first time a state left |.| < DIVERGENCE_LIMIT [s]; NaN: never
 
     def entries(self, i: int) -> F64:
         cfg = self.runs[i].scenario
@@ -247,15 +255,16 @@ class BatchResult:
         names = ["L"] + [f"F{k}" for k in range(1, e.shape[0])]
         entries = {}
         for v, nm in enumerate(names):
-            entries[f"{nm}_x"] = float(e[v, 0])
-            entries[f"{nm}_z"] = float(e[v, 1])
+            entries[f"{nm}_x"] = _finite(e[v, 0])
+            entries[f"{nm}_z"] = _finite(e[v, 1])
         final = np.linalg.norm(self.err[-1, i], axis=-1)
         return {
             "method": run.method.value,
             "scenario": run.scenario.name,
             "entries": entries,
-            "ace": float(ace_mod.ace_value(e)),
-            "final_error_m": {nm: float(final[v]) for v, nm in enumerate(names)},
+            "ace": _finite(ace_mod.ace_value(e)),
+            "diverged_at_s": _finite(self.diverged_at_s[i]),
+            "final_error_m": {nm: _finite(final[v]) for v, nm in enumerate(names)},
             "l2": run.scenario.sim.l2,
             "window_s": list(run.scenario.sim.window_s),
             "K": np.round(run.K, 6).tolist(),
@@ -266,13 +275,21 @@ class BatchResult:
         return [self.row(i) for i in range(len(self.runs))]
 
 
+def _finite(x: Any) -> float | None:
+    """A result number, or ``None`` where the run diverged (JSON has no NaN)."""
+    f = float(x)
+    return f if math.isfinite(f) else None
+
+
 def _batch_key(r: RunSetup) -> tuple[Any, ...]:
     s = r.scenario
     return (s.sim.dt_s, s.sim.duration_s, s.formation.n_followers)
 
 
+@np.errstate(over="ignore", invalid="ignore")  # an unstable gain overflows: detected, not warned about
 def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
-    """Simulate runs that share ``dt``, duration and N in one vectorized loop."""
+    """Simulate runs that share ``dt``, duration and N in one vectorized loop; a run whose states
+    leave ``|.| < DIVERGENCE_LIMIT`` is marked diverged (``BatchResult.diverged_at_s``)."""
     from gcs.control import model
 
     if not runs:
@@ -359,6 +376,7 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
     same_bounds = bool(np.all(sat_lo == sat_lo[0]) and np.all(sat_hi == sat_hi[0]))
     sat = Saturation(tuple(sat_lo[0]), tuple(sat_hi[0])) if same_bounds else None  # type: ignore[arg-type]
 
+    diverged = np.full(s_n, -1, dtype=np.intp)  # first step with a state out of range, per run
     rec = 0
     for k in range(steps):
         if k % record_every == 0:
@@ -394,8 +412,23 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
         v = v @ ea_t[0] if s_n == 1 else np.einsum("si,sij->sj", v, ea_t)
         vh = (eh_table[gidx[k]] @ ev) @ ea_t + v[:, None, :]
         x = x_new
+        if k % _DIVERGENCE_EVERY == 0 and not (
+            np.abs(x).max() < DIVERGENCE_LIMIT and np.abs(xh).max() < DIVERGENCE_LIMIT
+        ):
+            lim = DIVERGENCE_LIMIT
+            bad = ~((np.abs(x) < lim).all(axis=(1, 2)) & (np.abs(xh) < lim).all(axis=(1, 2)))
+            diverged[bad & (diverged < 0)] = k + 1
+            x[bad] = 0.0  # keeps the batch's arithmetic finite; the run's history is masked below
+            xh[bad] = 0.0
     if steps % record_every == 0:
         x_hist[rec], xh_hist[rec], ref_hist[rec] = x, xh, v
+    for run_i in np.flatnonzero(diverged >= 0):
+        gone = np.arange(n_rec) * record_every >= diverged[run_i]
+        x_hist[gone, run_i] = np.nan
+        xh_hist[gone, run_i] = np.nan
+        u_cmd_hist[diverged[run_i] :, run_i] = np.nan
+        u_app_hist[diverged[run_i] :, run_i] = np.nan
+    diverged_at_s = np.where(diverged >= 0, diverged * dt, np.nan)
 
     t_rec = t[::record_every]
     y_hist = x_hist @ c_t
@@ -403,7 +436,8 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
     err[:, :, 0] = y_hist[:, :, 0] - ref_hist
     err[:, :, 1:] = y_hist[:, :, 1:] - y_hist[:, :, :1] - (h_vec @ c_t)[None]
     return BatchResult(
-        tuple(runs), t_rec, x_hist, xh_hist, err, u_cmd_hist, u_app_hist, ref_hist, sat_lo, sat_hi, sat_on
+        tuple(runs), t_rec, x_hist, xh_hist, err, u_cmd_hist, u_app_hist, ref_hist, sat_lo, sat_hi, sat_on,
+        diverged_at_s,
     )
 
 
@@ -415,10 +449,16 @@ def scipy_expm(m: F64) -> F64:
 
 def run_scenarios(scenarios: Sequence[ScenarioConfig], progress: Progress | None = None) -> list[BatchResult]:
     """Prepare every (scenario, method) run and simulate them in as few batches as possible."""
-    setups: list[RunSetup] = []
-    for cfg in scenarios:
-        for m in cfg.methods:
-            setups.append(prepare_run(cfg, m))
+    return simulate_runs(prepare_runs(scenarios), progress)
+
+
+def prepare_runs(scenarios: Sequence[ScenarioConfig]) -> list[RunSetup]:
+    """Every (scenario, method) run, designed and ready to check or simulate."""
+    return [prepare_run(cfg, m) for cfg in scenarios for m in cfg.methods]
+
+
+def simulate_runs(setups: Sequence[RunSetup], progress: Progress | None = None) -> list[BatchResult]:
+    """Simulate prepared runs in as few batches as possible (runs sharing dt, duration and N)."""
     groups: dict[tuple[Any, ...], list[RunSetup]] = {}
     for r in setups:
         groups.setdefault(_batch_key(r), []).append(r)

@@ -14,9 +14,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from gcs.offline.checks import run_checked
 from gcs.offline.config import FIGURE_SCENARIOS, TABLE3_ROWS, ScenarioConfig, shipped_scenario
 from gcs.offline.paper import paper_row
-from gcs.offline.simulator import BatchResult, Progress, rows_of, run_scenarios
+from gcs.offline.simulator import BatchResult, Progress
 
 
 def json_safe(obj: Any, digits: int = 12) -> Any:
@@ -52,8 +53,7 @@ def figure_scenarios() -> list[ScenarioConfig]:
 
 def run_table3(progress: Progress | None = None) -> tuple[list[BatchResult], list[dict[str, Any]]]:
     """All 12 runs (6 rows x FRFTC/FLQR) in one vectorized batch; rows sorted FLQR first like the paper."""
-    batches = run_scenarios(table3_scenarios(), progress)
-    rows = rows_of(batches)
+    batches, rows = run_checked(table3_scenarios(), progress)
     order = {name: i for i, name in enumerate(s.name for s in table3_scenarios())}
     rows.sort(key=lambda r: (r["method"] != "FLQR", order.get(r["scenario"], 99)))
     return batches, rows
@@ -63,21 +63,28 @@ def entry_names(rows: Sequence[dict[str, Any]]) -> list[str]:
     return list(rows[0]["entries"].keys()) if rows else []
 
 
+def _num(x: float | None) -> str:
+    """A table cell: two decimals, or ``diverged`` where the run's number is undefined (None)."""
+    return "diverged" if x is None else f"{x:.2f}"
+
+
 def to_markdown(rows: Sequence[dict[str, Any]], title: str = "Table 3") -> str:
+    """Table 3 as Markdown. Column ``F1_x`` is the squared L2 norm of F1's x error (said in the
+    caption: a ``|`` in a header cell would split it into two cells)."""
     names = entry_names(rows)
     unit = "m^2 s" if rows and rows[0].get("l2") == "integral" else "m^2"
-    head = ["Method", "Scenario", *(f"{n} |.|^2" for n in names), "ACE"]
+    head = ["Method", "Scenario", *names, "ACE"]
     lines = [
         f"# {title}",
         "",
-        f"Squared L2 norms of the x/z formation errors over t in "
-        f"{rows[0]['window_s'] if rows else '?'} s ({unit}); ACE = mean of the entries.",
+        f"Each entry `L_x` ... `F4_z` is the squared L2 norm of that UAV's x or z formation error over "
+        f"t in {rows[0]['window_s'] if rows else '?'} s ({unit}); ACE = mean of the entries.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "|".join(["---"] * len(head)) + "|",
     ]
     for r in rows:
-        cells = [r["method"], r["scenario"], *(f"{r['entries'][n]:.2f}" for n in names), f"{r['ace']:.2f}"]
+        cells = [r["method"], r["scenario"], *(_num(r["entries"][n]) for n in names), _num(r["ace"])]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -100,8 +107,8 @@ def to_comparison_markdown(rows: Sequence[dict[str, Any]]) -> str:
         if paper is not None:
             cells = [r["method"], r["scenario"], "paper", *(f"{paper[n]:.2f}" for n in names)]
             lines.append("| " + " | ".join([*cells, f"{paper['ACE']:.2f}"]) + " |")
-        ours = [r["method"], r["scenario"], "ours", *(f"{r['entries'][n]:.2f}" for n in names)]
-        lines.append("| " + " | ".join([*ours, f"**{r['ace']:.2f}**"]) + " |")
+        ours = [r["method"], r["scenario"], "ours", *(_num(r["entries"][n]) for n in names)]
+        lines.append("| " + " | ".join([*ours, f"**{_num(r['ace'])}**"]) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -118,7 +125,8 @@ def write_rows(out: Path, rows: Sequence[dict[str, Any]], stem: str = "table3") 
         w = csv.writer(fh)
         w.writerow(["method", "scenario", *names, "ace"])
         for r in rows:
-            w.writerow([r["method"], r["scenario"], *(repr(r["entries"][n]) for n in names), repr(r["ace"])])
+            nums = [r["entries"][n] for n in names] + [r["ace"]]
+            w.writerow([r["method"], r["scenario"], *("" if x is None else repr(x) for x in nums)])
     js = out / f"{stem}.json"
     js.write_text(dumps({"rows": list(rows)}))
     return [md, cmp_md, cs, js]
