@@ -5,15 +5,30 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 
+# pipefail: a failing pip must fail the target even though its output goes through a filter.
+SHELL       := /bin/bash
+.SHELLFLAGS := -o pipefail -c
+# pip without -q, cut to one line per package it fetches: a sign of life during the first install
+# (about 90 s) without pages of "Requirement already satisfied".
+PIP_LOG := { grep -E --line-buffered '^(Collecting|Successfully installed|ERROR)' || true; }
+
 .PHONY: demo test bench lint clean
 
+# Editable install (a .pth file, see pyproject.toml): `.venv/bin/gcs` runs the working tree, so
+# edits take effect without re-running make; the stamp only tracks pyproject.toml's dependencies.
 $(STAMP): pyproject.toml
+	@echo "[make] virtualenv $(VENV) (python: $(PYTHON))"
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@echo "[make] upgrading pip"
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
-	# MAVProxy for the interop test and for users; its declared extras (vtk, opencv, wx) are not needed headless.
-	$(PY) -m pip install -q --no-deps 'MAVProxy>=1.8.70'
+	@echo "[make] installing frftc-sitl (editable) with its dependencies and test tools from pyproject.toml:"
+	@echo "[make]   numpy scipy cvxpy clarabel pydantic pymavlink eclipse-zenoh matplotlib pytest hypothesis"
+	@echo "[make]   mavsdk ruff mypy ... (about 90 s on a fresh machine; one line per package fetched)"
+	$(PY) -m pip install --progress-bar off -e '.[test]' | $(PIP_LOG)
+	@echo "[make] installing MAVProxy (no deps: its extras vtk, opencv, wx are not needed headless)"
+	$(PY) -m pip install --progress-bar off --no-deps 'MAVProxy>=1.8.70' | $(PIP_LOG)
 	touch $(STAMP)
+	@echo "[make] $(VENV) is ready"
 
 demo: $(STAMP)
 	$(VENV)/bin/gcs offline table3 --out $(OUT)/table3
