@@ -185,7 +185,7 @@ def inputs_figure(b: BatchResult, i: int, vehicle: int, title: str | None = None
             ax.axvspan(float(b.t[0]), s0, color="0.85", alpha=0.5, lw=0, label=f"unbounded: before {s0:g} s")
             ax.axvline(s0, color="r", lw=1.0, label=f"t = {s0:g} s: saturation starts")
         ax.set_ylim(*view)
-        peak = float(np.nanmax(np.abs(uc[:, j])))
+        peak = float(np.nanmax(np.abs(b.u_cmd[:, i, vehicle, j])))  # every step, not the plotted stride
         if peak > max(abs(view[0]), abs(view[1])):
             beyond.append(f"|{labels[j][1].split()[-1]}| up to {peak:.4g} {labels[j][2]}")
         ax.set_ylabel(labels[j][0])

@@ -91,14 +91,19 @@ def to_markdown(rows: Sequence[dict[str, Any]], title: str = "Table 3") -> str:
 
 def to_comparison_markdown(rows: Sequence[dict[str, Any]]) -> str:
     """Each row next to the paper's printed one (paper first, then this project's run)."""
-    names = entry_names(rows)
     unit = "m^2 s" if rows and rows[0].get("l2") == "integral" else "m^2"
+    return (
+        "# Table 3: the paper's rows next to this project's\n\n"
+        f"Paper: m^2 as printed. This project: {unit}, window {rows[0]['window_s'] if rows else '?'} s.\n\n"
+        + comparison_table(rows)
+    )
+
+
+def comparison_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The Markdown table of :func:`to_comparison_markdown` alone (README.md embeds it)."""
+    names = entry_names(rows)
     head = ["Method", "Scenario", "source", *names, "ACE"]
     lines = [
-        "# Table 3: the paper's rows next to this project's",
-        "",
-        f"Paper: m^2 as printed. This project: {unit}, window {rows[0]['window_s'] if rows else '?'} s.",
-        "",
         "| " + " | ".join(head) + " |",
         "|" + "|".join(["---"] * len(head)) + "|",
     ]
