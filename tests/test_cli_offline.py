@@ -120,7 +120,8 @@ def test_out_that_is_a_file_is_refused_before_running(
     assert target.read_text() == "not a directory"
 
 
-@pytest.mark.parametrize("out", ["/proc/nope", "/proc/self/nope/deeper"])
+# /proc itself exists and is a directory, but nothing can be written there
+@pytest.mark.parametrize("out", ["/proc/nope", "/proc/self/nope/deeper", "/proc"])
 def test_out_that_cannot_be_created_is_refused(out: str) -> None:
     res = _gcs("offline", "table3", "--out", out, "--no-plots")
     assert res.returncode == 2, res.stderr

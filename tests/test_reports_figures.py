@@ -112,6 +112,12 @@ def test_fig14_compares_cut_and_no_cut(figure_batches: list[BatchResult]) -> Non
     assert any("no cut" in t for t in titles) and any("cut at 25 s" in t for t in titles), titles
     err_axes = [ax for ax in fig.axes if "error" in ax.get_ylabel()]
     assert len(err_axes) == 2 and err_axes[0].get_ylim() == err_axes[1].get_ylim()  # same scale
+    # each panel holds its own run: without the cut F1-F3 end ~370 m off, with it ~0.2 m
+    ends = []
+    for ax in err_axes:
+        f13 = next(ln for ln in ax.get_lines() if ln.get_label().startswith("Followers 1-3"))
+        ends.append(float(np.asarray(f13.get_ydata())[-1]))
+    assert ends[0] > 100.0 and ends[1] < 1.0, ends
 
 
 @pytest.fixture(scope="module")

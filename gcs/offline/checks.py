@@ -70,7 +70,7 @@ class ModeCheck:
         if self.max_real_pole >= -HURWITZ_MARGIN:
             why = f"pole {_fmt_pole(self.worst_pole)} 1/s of A + lam B K"
         else:
-            why = f"poles stable, but sampled at dt its spectral radius is {self.sampled_radius:.4g} >= 1"
+            why = f"poles stable, but sampled at dt its spectral radius is {self.sampled_radius:.6g} >= 1"
         return f"lam = {self.lam:.4g} ({self.where}): {why}"
 
     def to_json(self) -> dict[str, Any]:
