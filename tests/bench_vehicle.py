@@ -2,9 +2,9 @@
 
 * ``vehicle_step_us``: one vehicle's 100 Hz tick (physics step plus its telemetry: default streams,
   50 Hz position/attitude/HUD, 1 Hz heartbeat/status, encoded once and handed to a null sender),
-  averaged over 3000 ticks, measured in-process on :class:`vehicle_sim.endpoint.VehicleLink`.
+  averaged over 3000 ticks, measured in-process on :class:`vehicle_sim.link.VehicleLink`.
 * ``vehicles_per_core``: the largest N for which ONE fleet process -- the real
-  :class:`vehicle_sim.endpoint.Fleet`: its asyncio loop and :class:`DeadlineScheduler`, one real UDP
+  :class:`vehicle_sim.fleet.Fleet`: its asyncio loop and :class:`DeadlineScheduler`, one real UDP
   socket per vehicle on loopback, every vehicle streaming to a loopback sink -- keeps 100 Hz
   physics and 50 Hz telemetry for ``trial_s`` (>= 3) seconds with fewer than 1 % late steps (a
   step is late when it ends after the next step's deadline), none skipped, and >= 95 % of the
@@ -27,7 +27,8 @@ from typing import Any
 
 from protocol import mavlink as pm
 from vehicle_sim.config import build_config
-from vehicle_sim.endpoint import Fleet, VehicleLink
+from vehicle_sim.fleet import Fleet
+from vehicle_sim.link import VehicleLink
 from vehicle_sim.vehicle import SimVehicle, line_formation
 
 LATE_FRACTION_MAX = 0.01

@@ -157,11 +157,11 @@ def ack_for(command: int) -> Callable[[Any], bool]:
 
 
 class FleetThread:
-    """A :class:`vehicle_sim.endpoint.Fleet` running in its own thread and event loop (ephemeral ports)."""
+    """A :class:`vehicle_sim.fleet.Fleet` running in its own thread and event loop (ephemeral ports)."""
 
     def __init__(self, signing_key: bytes | None = None, **overrides: Any) -> None:
         from vehicle_sim.config import build_config
-        from vehicle_sim.endpoint import Fleet
+        from vehicle_sim.fleet import Fleet
 
         raw: dict[str, Any] = {"count": 1, "base_port": 0, "outs": []}
         raw.update(overrides)

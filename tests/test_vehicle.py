@@ -322,7 +322,7 @@ def test_line_formation_geometry() -> None:
 
 def test_formation_heading_from_the_fleet_file() -> None:
     from vehicle_sim.config import ConfigError, build_config
-    from vehicle_sim.endpoint import Fleet
+    from vehicle_sim.fleet import Fleet
 
     fleet = Fleet(build_config({"count": 3, "base_port": 0, "outs": []}))
     assert [round(v.state.heading_deg, 6) for v in fleet.vehicles] == [225.0] * 3

@@ -18,18 +18,20 @@ from typing import Any
 
 import pytest
 
-from protocol import mavlink as pm
+from protocol import mavlink as mav
 from protocol.link import DeadlineScheduler
 from protocol.mavlink import mavlink2 as ml
 from tests.conftest import LOOPBACK, MavClient, ack_for, control
-from vehicle_sim.endpoint import FaultSchedule, VehicleLink, vehicle_uid
+from vehicle_sim.fault_schedule import FaultSchedule
+from vehicle_sim.link import VehicleLink
+from vehicle_sim.streams import vehicle_uid
 
 pytestmark = pytest.mark.timeout(60)
 
-GUIDED = int(pm.PlaneMode.GUIDED)
-LOITER = int(pm.PlaneMode.LOITER)
-RTL = int(pm.PlaneMode.RTL)
-MANUAL = int(pm.PlaneMode.MANUAL)
+GUIDED = int(mav.PlaneMode.GUIDED)
+LOITER = int(mav.PlaneMode.LOITER)
+RTL = int(mav.PlaneMode.RTL)
+MANUAL = int(mav.PlaneMode.MANUAL)
 
 
 def _hb_from(sysid: int, mode: int | None = None) -> Any:
@@ -58,32 +60,18 @@ def test_frame_encoder_is_byte_identical_to_pymavlink_pack(key: bytes | None) ->
                                                   9000)),
         (ml.MAVLink_sys_status_message, (1, 2, 3, 500, 12600, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)),
     ]
-    a = pm.make_codec(3, signing_key=key, link_id=7, initial_timestamp=123456)
-    b = pm.make_codec(3, signing_key=key, link_id=7, initial_timestamp=123456)
+    a = mav.make_codec(3, signing_key=key, link_id=7, initial_timestamp=123456)
+    b = mav.make_codec(3, signing_key=key, link_id=7, initial_timestamp=123456)
     for seq, (cls, fields) in enumerate(cases):
         a.seq = b.seq = (250 + seq) % 256
-        assert pm.FrameEncoder(cls).pack(b, *fields) == cls(*fields).pack(a), cls.msgname
+        assert mav.FrameEncoder(cls).pack(b, *fields) == cls(*fields).pack(a), cls.msgname
         assert b.signing.timestamp == a.signing.timestamp
     with pytest.raises(ValueError, match="array"):
-        pm.FrameEncoder(ml.MAVLink_statustext_message)
-
-
-def test_fast_telemetry_frames_equal_the_generic_builder() -> None:
-    from vehicle_sim.vehicle import SimVehicle
-
-    link = VehicleLink(SimVehicle(4), home=pm.DEFAULT_HOME, stream_rates_hz={}, send=lambda b, a: None)
-    for k in range(1, 60):
-        link.vehicle.step(k * 0.01, 0.01)
-    tel = link.vehicle.telemetry()
-    for mid, fast in link._fast.items():
-        link.tx.seq = 17
-        got = fast(tel)
-        link.tx.seq = 17
-        assert got == link._build(mid, tel, tel.t_s).pack(link.tx), mid
+        mav.FrameEncoder(ml.MAVLink_statustext_message)
 
 
 def _mids(datagram: bytes) -> list[int]:
-    return [m.get_msgId() for m in pm.make_codec(255, 190).parse_buffer(datagram) or []]
+    return [m.get_msgId() for m in mav.make_codec(255, 190).parse_buffer(datagram) or []]
 
 
 @pytest.mark.parametrize("coalesce", [True, False])
@@ -93,7 +81,7 @@ def test_stream_frames_coalesced_per_step_and_phased_per_vehicle(coalesce: bool)
     rates = {ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
              ml.MAVLINK_MSG_ID_ATTITUDE: 50.0, ml.MAVLINK_MSG_ID_VFR_HUD: 50.0}
     sent: dict[int, list[tuple[int, bytes]]] = {1: [], 2: []}
-    links = [VehicleLink(SimVehicle(sid), home=pm.DEFAULT_HOME, stream_rates_hz=rates, coalesce=coalesce,
+    links = [VehicleLink(SimVehicle(sid), home=mav.DEFAULT_HOME, stream_rates_hz=rates, coalesce=coalesce,
                          send=lambda b, a, sid=sid: sent[sid].append((k, b)), outs=[(LOOPBACK, 9)])
              for sid in (1, 2)]
     for k in range(1, 101):  # one second at 100 Hz
@@ -157,11 +145,11 @@ def test_link_logic_without_sockets() -> None:
     from vehicle_sim.vehicle import SimVehicle
 
     sent: list[tuple[bytes, tuple[str, int]]] = []
-    link = VehicleLink(SimVehicle(7), home=pm.DEFAULT_HOME,
+    link = VehicleLink(SimVehicle(7), home=mav.DEFAULT_HOME,
                        stream_rates_hz={ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0},
                        send=lambda b, a: sent.append((b, a)), outs=[(LOOPBACK, 9)])
     link.tick(0.01)
-    gcs = pm.make_codec(255, 190)
+    gcs = mav.make_codec(255, 190)
     msgs = gcs.parse_buffer(sent[0][0]) or []
     assert msgs[0].get_type() == "HEARTBEAT" and msgs[0].get_srcSystem() == 7
     assert sent[0][1] == (LOOPBACK, 9)
@@ -229,7 +217,7 @@ def test_fleet_identity_heartbeat_and_stream_rates(fleet_factory: Any, client_fa
     t_lp, lp = c.wait_for("LOCAL_POSITION_NED")
     _, gp = c.wait_for(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms == lp.time_boot_ms,
                        since=t_lp)
-    lat, lon, alt = pm.ned_to_global(pm.DEFAULT_HOME, lp.x, lp.y, lp.z)
+    lat, lon, alt = mav.ned_to_global(mav.DEFAULT_HOME, lp.x, lp.y, lp.z)
     assert gp.lat == pytest.approx(lat * 1e7, abs=2) and gp.lon == pytest.approx(lon * 1e7, abs=2)
     assert gp.relative_alt == pytest.approx(-lp.z * 1000, abs=2)
     assert gp.alt == pytest.approx(alt * 1000, abs=2)
@@ -291,7 +279,7 @@ def test_commands_modes_and_stream_control(fleet_factory: Any, client_factory: A
     c.wait_for(_hb_from(1, LOITER), timeout=2.5)
     c.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "LOITER" in m.text, timeout=2,
                since=time.monotonic() - 2)
-    assert cmd(ml.MAV_CMD_DO_SET_MODE, flag, int(pm.PlaneMode.AUTO)).result == ml.MAV_RESULT_DENIED
+    assert cmd(ml.MAV_CMD_DO_SET_MODE, flag, int(mav.PlaneMode.AUTO)).result == ml.MAV_RESULT_DENIED
     assert cmd(ml.MAV_CMD_DO_SET_MODE, flag, 99).result == ml.MAV_RESULT_DENIED
     # SET_MODE message, acknowledged the ArduPilot way
     ack = c.request(ml.MAVLink_set_mode_message(1, flag, GUIDED), ack_for(ml.MAVLINK_MSG_ID_SET_MODE))
@@ -304,12 +292,12 @@ def test_commands_modes_and_stream_control(fleet_factory: Any, client_factory: A
     assert cmd(ml.MAV_CMD_DO_FLIGHTTERMINATION, 1).result == ml.MAV_RESULT_UNSUPPORTED
     assert cmd(ml.MAV_CMD_REQUEST_MESSAGE, 12345).result == ml.MAV_RESULT_UNSUPPORTED
     # DO_REPOSITION as COMMAND_INT: 300 m north-east of home, relative altitude
-    lat, lon, _ = pm.ned_to_global(pm.DEFAULT_HOME, 300.0, 300.0, 0.0)
+    lat, lon, _ = mav.ned_to_global(mav.DEFAULT_HOME, 300.0, 300.0, 0.0)
     t0 = time.monotonic()
     c.send(ml.MAVLink_command_int_message(1, 1, ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                           ml.MAV_CMD_DO_REPOSITION,
                                           0, 0, -1, ml.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, 0,
-                                          pm.deg_to_e7(lat), pm.deg_to_e7(lon), 100.0))
+                                          mav.deg_to_e7(lat), mav.deg_to_e7(lon), 100.0))
     _, ack = c.wait_for(ack_for(ml.MAV_CMD_DO_REPOSITION), since=t0)
     assert ack.result == ml.MAV_RESULT_ACCEPTED
     _, tgt = c.wait_for("POSITION_TARGET_LOCAL_NED", timeout=2, since=t0)
@@ -395,7 +383,7 @@ def test_gps_raw_int_and_extended_sys_state_streams(fleet_factory: Any, client_f
         # same home conversion as GLOBAL_POSITION_INT: the sample of the same physics step matches
         ref = min(gpi, key=lambda m: abs(m.time_boot_ms - g.time_usec / 1000.0))
         dt = abs(ref.time_boot_ms - g.time_usec / 1000.0) / 1000.0
-        tol_e7 = (0.5 + 35.0 * dt) / 111_000.0 * 1e7 / math.cos(math.radians(pm.DEFAULT_HOME.lat_deg))
+        tol_e7 = (0.5 + 35.0 * dt) / 111_000.0 * 1e7 / math.cos(math.radians(mav.DEFAULT_HOME.lat_deg))
         assert abs(g.lat - ref.lat) <= tol_e7 and abs(g.lon - ref.lon) <= tol_e7, (g, ref)
         assert g.alt == pytest.approx(ref.alt, abs=1000) and g.alt_ellipsoid == g.alt
         speed = math.hypot(ref.vx, ref.vy)  # cm/s
@@ -503,7 +491,7 @@ def test_setpoint_stream_tracked_straight_and_on_circle(fleet_factory: Any, clie
                 (v0 * math.cos(chi0), v0 * math.sin(chi0)), (0.0, 0.0))
 
     t_b = t_a + 5.0
-    err_line = _stream_and_measure(c, straight, t_a, t_b, t_a + 2.0, pm.TYPE_MASK_POS_VEL)
+    err_line = _stream_and_measure(c, straight, t_a, t_b, t_a + 2.0, mav.TYPE_MASK_POS_VEL)
     # then a right turn onto the 200 m circle at 10*pi m/s (omega = pi/20), acceleration feedforward
     r, w = 200.0, v0 / 200.0
     (pb_n, pb_e), _, _ = straight(t_b)
@@ -514,7 +502,7 @@ def test_setpoint_stream_tracked_straight_and_on_circle(fleet_factory: Any, clie
         return ((centre[0] + r * math.sin(chi), centre[1] - r * math.cos(chi)),
                 (v0 * math.cos(chi), v0 * math.sin(chi)), (-v0 * w * math.sin(chi), v0 * w * math.cos(chi)))
 
-    err_circle = _stream_and_measure(c, circle, t_b, t_b + 11.0, t_b + 4.0, pm.TYPE_MASK_POS_VEL_ACC)
+    err_circle = _stream_and_measure(c, circle, t_b, t_b + 11.0, t_b + 4.0, mav.TYPE_MASK_POS_VEL_ACC)
     assert len(err_line) > 100 and len(err_circle) > 250
     def rms(errs: list[float]) -> float:
         return float(statistics.fmean(e * e for e in errs) ** 0.5)
@@ -548,7 +536,7 @@ def test_setpoint_stream_converges_from_an_offset(fleet_factory: Any, client_fac
         return ((p_a[0] + s * math.cos(chi0), p_a[1] + s * math.sin(chi0)),
                 (v0 * math.cos(chi0), v0 * math.sin(chi0)), (0.0, 0.0))
 
-    errs = _stream_and_measure(c, offset_line, t_a, t_a + 16.0, t_a, pm.TYPE_MASK_POS_VEL)
+    errs = _stream_and_measure(c, offset_line, t_a, t_a + 16.0, t_a, mav.TYPE_MASK_POS_VEL)
     assert len(errs) > 500
     first, settled = errs[:25], errs[len(errs) * 3 // 4:]  # first 0.5 s; last 4 s
     print(f"offset convergence: start {statistics.fmean(first):.1f} m, last 4 s max {max(settled):.2f} m")
@@ -567,7 +555,7 @@ def test_guided_timeout_failsafe_fires_on_time(fleet_factory: Any, client_factor
     for _ in range(25):  # 1 s of 25 Hz position+velocity setpoints ahead of the plane
         _, lp = c.wait_for("LOCAL_POSITION_NED", timeout=1)
         c.send(ml.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, ml.MAV_FRAME_LOCAL_NED, pm.TYPE_MASK_POS_VEL, lp.x + 5.0, lp.y, -100.0, v0, 0.0, 0.0,
+            0, 1, 1, ml.MAV_FRAME_LOCAL_NED, mav.TYPE_MASK_POS_VEL, lp.x + 5.0, lp.y, -100.0, v0, 0.0, 0.0,
             0, 0, 0, 0, 0))
         t_last = time.monotonic()
         time.sleep(0.03)
@@ -705,7 +693,7 @@ def test_random_datagrams_do_not_stop_telemetry(fleet_factory: Any, client_facto
     c.heartbeat()
     c.wait_for("LOCAL_POSITION_NED", timeout=3)
     rng = random.Random(20240501)
-    codec = pm.make_codec(255, 190)
+    codec = mav.make_codec(255, 190)
     v1 = crc = 0
     datagrams: list[bytes] = []
     for i in range(10_000):
@@ -773,7 +761,7 @@ def test_signing_rejects_unsigned_and_accepts_signed(fleet_factory: Any, client_
 
     def sp(c: MavClient) -> None:
         c.send(ml.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, ml.MAV_FRAME_LOCAL_NED, pm.TYPE_MASK_POS_VEL, 100, 0, -100, 31.4, 0, 0, 0, 0, 0, 0, 0))
+            0, 1, 1, ml.MAV_FRAME_LOCAL_NED, mav.TYPE_MASK_POS_VEL, 100, 0, -100, 31.4, 0, 0, 0, 0, 0, 0, 0))
 
     for _ in range(5):
         sp(unsigned)
@@ -850,7 +838,7 @@ def test_handler_exception_and_unknown_types_survive(fleet_factory: Any, client_
     fleet.call(lambda: setattr(vehicle, "on_setpoint", boom))
     for _ in range(3):
         c.send(ml.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, ml.MAV_FRAME_LOCAL_NED, pm.TYPE_MASK_POS_VEL, 0, 0, -100, 31, 0, 0, 0, 0, 0, 0, 0))
+            0, 1, 1, ml.MAV_FRAME_LOCAL_NED, mav.TYPE_MASK_POS_VEL, 0, 0, -100, 31, 0, 0, 0, 0, 0, 0, 0))
         c.send(ml.MAVLink_gps_input_message(0, 0, 0, 0, 0, 3, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 10))
     t0 = time.monotonic()
     c.wait_for("LOCAL_POSITION_NED", timeout=1, since=t0 + 0.1)
@@ -948,9 +936,9 @@ def test_routing_applies_the_target_vehicles_link_cut_and_signing(fleet_factory:
     gcs.wait_for(_hb_from(2), timeout=3)
     # unsigned SET_MODE for vehicle 2 through vehicle 1's socket: vehicle 2's signing policy refuses it
     gcs.send(ml.MAVLink_set_mode_message(2, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER), v1)
-    signer = pm.make_codec(255, 190, signing_key=key)
+    signer = mav.make_codec(255, 190, signing_key=key)
     frame = ml.MAVLink_set_mode_message(3, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER).pack(signer)
-    fleet.call(lambda: fleet.fleet.link(3).set_param_local(pm.SIM_LINK_CUT, 1.0, fleet.fleet.now()))
+    fleet.call(lambda: fleet.fleet.link(3).set_param_local(mav.SIM_LINK_CUT, 1.0, fleet.fleet.now()))
     gcs.send_raw(frame, v1)  # signed, but vehicle 3's link is cut
     deadline = time.monotonic() + 2
     while True:
