@@ -25,7 +25,7 @@ import socket
 import time
 from typing import Any
 
-from protocol import mavlink as pm
+from protocol import mavlink as mav
 from vehicle_sim.config import build_config
 from vehicle_sim.fleet import Fleet
 from vehicle_sim.link import VehicleLink
@@ -41,7 +41,7 @@ def measure_step_us(steps: int = 3000, dt: float = 0.01) -> float:
     cfg = build_config({"count": 1, "base_port": 0, "outs": []})
     vehicle = SimVehicle(1, initial=line_formation(1)[0])
     fleet = Fleet(cfg, vehicles=[vehicle])
-    link = VehicleLink(vehicle, home=pm.DEFAULT_HOME, stream_rates_hz=fleet.stream_rates(),
+    link = VehicleLink(vehicle, home=mav.DEFAULT_HOME, stream_rates_hz=fleet.stream_rates(),
                        send=lambda _b, _a: None, outs=[("127.0.0.1", 9)], physics_dt_s=dt)
     for k in range(1, 101):  # warm-up
         link.tick(k * dt)

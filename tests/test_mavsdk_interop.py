@@ -27,7 +27,7 @@ from typing import Any, TypeVar
 
 import pytest
 
-from protocol import mavlink as pm
+from protocol import mavlink as mav
 from protocol.mavlink import mavlink2 as ml
 from tests.conftest import LOOPBACK, FleetProcess, MavClient
 from vehicle_sim.params import PARAM_SPECS
@@ -139,7 +139,7 @@ def test_mavsdk_discovers_reads_telemetry_params_and_acts(
         watch: MavClient = client_factory(fp.ports[1])  # pymavlink ground truth for vehicle 1
         watch.heartbeat()
         tel = Telemetry(s1)
-        home = pm.DEFAULT_HOME
+        home = mav.DEFAULT_HOME
         pos = _wait("Telemetry.position", tel.position, lambda p: math.isfinite(p.latitude_deg))
         assert _distance_m(pos.latitude_deg, pos.longitude_deg, home.lat_deg, home.lon_deg) < 2000.0, pos
         assert 20.0 < pos.relative_altitude_m < 1000.0, pos
@@ -189,21 +189,21 @@ def test_mavsdk_discovers_reads_telemetry_params_and_acts(
 
         # --- parameters, vehicle 1 (udpin instance)
         p1 = Param(s1)
-        assert p1.get_param_int(pm.FS_GCS_ENABL) == 0
-        assert p1.get_param_float(pm.GUID_TIMEOUT) == pytest.approx(3.0)
+        assert p1.get_param_int(mav.FS_GCS_ENABL) == 0
+        assert p1.get_param_float(mav.GUID_TIMEOUT) == pytest.approx(3.0)
         with pytest.raises(ParamError) as wrong:
-            p1.get_param_float(pm.FS_GCS_ENABL)  # the vehicle reports it INT32: MAVSDK keeps the type
+            p1.get_param_float(mav.FS_GCS_ENABL)  # the vehicle reports it INT32: MAVSDK keeps the type
         assert wrong.value.result == ParamResult.WRONG_TYPE
-        assert p1.set_param_float(pm.GUID_TIMEOUT, 2.5) == ParamResult.SUCCESS
-        assert p1.get_param_float(pm.GUID_TIMEOUT) == pytest.approx(2.5)
+        assert p1.set_param_float(mav.GUID_TIMEOUT, 2.5) == ParamResult.SUCCESS
+        assert p1.get_param_float(mav.GUID_TIMEOUT) == pytest.approx(2.5)
         with pytest.raises(ParamError):
-            p1.set_param_float(pm.GUID_TIMEOUT, 10.0)  # outside [0.1, 5]: the vehicle keeps 2.5
-        assert p1.get_param_float(pm.GUID_TIMEOUT) == pytest.approx(2.5)
+            p1.set_param_float(mav.GUID_TIMEOUT, 10.0)  # outside [0.1, 5]: the vehicle keeps 2.5
+        assert p1.get_param_float(mav.GUID_TIMEOUT) == pytest.approx(2.5)
         allp = p1.get_all_params()
         names = {x.name for x in allp.int_params} | {x.name for x in allp.float_params}
         assert names == {s.name for s in PARAM_SPECS}, names ^ {s.name for s in PARAM_SPECS}
         assert {x.name for x in allp.int_params} == {s.name for s in PARAM_SPECS if s.is_int}
-        assert {x.name: x.value for x in allp.float_params}[pm.GUID_TIMEOUT] == pytest.approx(2.5)
+        assert {x.name: x.value for x in allp.float_params}[mav.GUID_TIMEOUT] == pytest.approx(2.5)
 
         # --- vehicle 2 alone, through a second MAVSDK instance on udpout
         solo = new_mavsdk()
@@ -216,10 +216,10 @@ def test_mavsdk_discovers_reads_telemetry_params_and_acts(
         pos_b = _wait("vehicle 2 position", tel2.position, lambda p: math.isfinite(p.latitude_deg))
         assert _distance_m(pos_b.latitude_deg, pos_b.longitude_deg, home.lat_deg, home.lon_deg) < 2000.0
         p2 = Param(s2)
-        assert p2.set_param_int(pm.WP_LOITER_RAD, -150) == ParamResult.SUCCESS  # negative INT32
-        assert p2.get_param_int(pm.WP_LOITER_RAD) == -150
-        assert p1.get_param_int(pm.WP_LOITER_RAD) == 200  # vehicle 1's store is its own
-        assert p2.get_param_float(pm.GUID_TIMEOUT) == pytest.approx(3.0)
+        assert p2.set_param_int(mav.WP_LOITER_RAD, -150) == ParamResult.SUCCESS  # negative INT32
+        assert p2.get_param_int(mav.WP_LOITER_RAD) == -150
+        assert p1.get_param_int(mav.WP_LOITER_RAD) == 200  # vehicle 1's store is its own
+        assert p2.get_param_float(mav.GUID_TIMEOUT) == pytest.approx(3.0)
 
         # --- actions on vehicle 1; the HEARTBEAT custom_mode is the ground truth
         act = Action(s1)

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from protocol import mavlink as pm
+from protocol import mavlink as mav
 from protocol.mavlink import PlaneMode
 from vehicle_sim.dynamics import PlaneState
 from vehicle_sim.params import PARAM_SPECS, ParamError, ParamStore
@@ -53,7 +53,7 @@ def _first(events: list[VehicleEvent], kind: str) -> VehicleEvent:
 def test_initial_state_is_armed_guided_at_operating_point() -> None:
     v = SimVehicle(3, t0_s=5.0)
     tel = v.telemetry()
-    assert v.sysid == 3 and v.params.get(pm.SYSID_THISMAV) == 3
+    assert v.sysid == 3 and v.params.get(mav.SYSID_THISMAV) == 3
     assert tel.mode == PlaneMode.GUIDED == v.mode and tel.armed and v.armed
     assert tel.t_s == 5.0 and tel.airspeed_mps == pytest.approx(V0)
     assert tel.groundspeed_mps == tel.airspeed_mps
@@ -77,7 +77,7 @@ def test_telemetry_after_setpoint() -> None:
 
 @pytest.mark.parametrize("timeout", [3.0, 1.5])
 def test_guided_timeout_to_loiter_on_time(timeout: float) -> None:
-    v = SimVehicle(1, params=ParamStore({pm.GUID_TIMEOUT: timeout}))
+    v = SimVehicle(1, params=ParamStore({mav.GUID_TIMEOUT: timeout}))
     events = run(v, 10.0 + timeout + 3.0, setpoints_until=10.0)
     ev = _first(events, "guided_timeout")
     assert abs(ev.t_s - (10.0 + timeout)) <= 0.2
@@ -103,7 +103,7 @@ def test_setpoint_stream_keeps_guided() -> None:
 
 
 def test_gcs_failsafe_rtl_on_time_and_recovery_keeps_mode() -> None:
-    v = SimVehicle(1, params=ParamStore({pm.FS_GCS_ENABL: 1}))
+    v = SimVehicle(1, params=ParamStore({mav.FS_GCS_ENABL: 1}))
     events = run(v, 30.0, setpoints_until=30.0, hb_until=10.0, hb_from=25.0)
     fs = _first(events, "failsafe")
     assert abs(fs.t_s - (10.0 + 5.0)) <= 0.2  # last heartbeat at 10 s, FS_LONG_TIMEOUT 5 s
@@ -118,7 +118,7 @@ def test_gcs_failsafe_rtl_on_time_and_recovery_keeps_mode() -> None:
 
 
 def test_gcs_failsafe_reports_while_active() -> None:
-    v = SimVehicle(1, params=ParamStore({pm.FS_GCS_ENABL: 1}))
+    v = SimVehicle(1, params=ParamStore({mav.FS_GCS_ENABL: 1}))
     run(v, 20.0, hb_until=5.0)
     assert v.telemetry().failsafe == "gcs" and v.mode == PlaneMode.RTL
 
@@ -130,10 +130,10 @@ def test_no_gcs_failsafe_when_disabled() -> None:
 
 
 def test_no_gcs_failsafe_before_gcs_seen_and_only_mav_gcs_sysid_counts() -> None:
-    v = SimVehicle(1, params=ParamStore({pm.FS_GCS_ENABL: 1}))
+    v = SimVehicle(1, params=ParamStore({mav.FS_GCS_ENABL: 1}))
     events = run(v, 20.0, hb_until=20.0, hb_sysid=200)  # heartbeats from someone else only
     assert not [e for e in events if e.kind == "failsafe"]
-    v2 = SimVehicle(1, params=ParamStore({pm.FS_GCS_ENABL: 1, pm.MAV_GCS_SYSID: 200}))
+    v2 = SimVehicle(1, params=ParamStore({mav.FS_GCS_ENABL: 1, mav.MAV_GCS_SYSID: 200}))
     events = run(v2, 20.0, hb_until=20.0, hb_sysid=200)
     assert not [e for e in events if e.kind == "failsafe"]
     events = run(v2, 40.0, hb_until=25.0, hb_sysid=255, t0=20.0)  # 255 is not the GCS of v2 now
@@ -151,7 +151,7 @@ def test_no_gcs_failsafe_before_gcs_seen_and_only_mav_gcs_sysid_counts() -> None
     ],
 )
 def test_fs_long_actn(action: int, start_mode: PlaneMode, expected: PlaneMode) -> None:
-    v = SimVehicle(1, params=ParamStore({pm.FS_GCS_ENABL: 1, pm.FS_LONG_ACTN: action}))
+    v = SimVehicle(1, params=ParamStore({mav.FS_GCS_ENABL: 1, mav.FS_LONG_ACTN: action}))
     assert v.set_mode(start_mode, 0.0)
     events = run(v, 12.0, hb_until=2.0)
     assert abs(_first(events, "failsafe").t_s - 7.0) <= 0.2
@@ -159,10 +159,10 @@ def test_fs_long_actn(action: int, start_mode: PlaneMode, expected: PlaneMode) -
 
 
 def test_failsafe_fires_once_and_disabling_clears() -> None:
-    v = SimVehicle(1, params=ParamStore({pm.FS_GCS_ENABL: 1}))
+    v = SimVehicle(1, params=ParamStore({mav.FS_GCS_ENABL: 1}))
     events = run(v, 20.0, hb_until=1.0)
     assert len([e for e in events if e.kind == "failsafe"]) == 1
-    v.set_param(pm.FS_GCS_ENABL, 0, 20.0)
+    v.set_param(mav.FS_GCS_ENABL, 0, 20.0)
     events = v.step(20.01, DT)
     assert _first(events, "failsafe_clear") and v.telemetry().failsafe is None
 
@@ -173,7 +173,7 @@ def test_unsupported_modes_rejected() -> None:
         assert not v.set_mode(int(mode), 0.0)
         assert v.mode == PlaneMode.GUIDED
     assert v.step(0.01, DT) == []
-    for mode in pm.SUPPORTED_MODES:
+    for mode in mav.SUPPORTED_MODES:
         assert v.set_mode(int(mode), 1.0) and v.mode == mode
 
 
@@ -215,22 +215,22 @@ def test_arm_disarm() -> None:
 def test_set_param_validation_and_events() -> None:
     v = SimVehicle(1)
     assert v.set_param("guid_timeout", 2.5, 1.0) == 2.5
-    assert v.set_param(pm.FS_LONG_ACTN, 1.4, 1.0) == 1.0  # int param rounded
+    assert v.set_param(mav.FS_LONG_ACTN, 1.4, 1.0) == 1.0  # int param rounded
     ev = v.step(1.01, DT)
     assert [(e.kind, e.t_s) for e in ev] == [("param", 1.0), ("param", 1.0)]
     assert ev[0].text == "GUID_TIMEOUT = 2.5"
     with pytest.raises(ParamError, match="outside"):
-        v.set_param(pm.GUID_TIMEOUT, 10.0, 1.0)
+        v.set_param(mav.GUID_TIMEOUT, 10.0, 1.0)
     with pytest.raises(ParamError, match="outside"):
-        v.set_param(pm.SIM_FLT_MU_P, 1.5, 1.0)
+        v.set_param(mav.SIM_FLT_MU_P, 1.5, 1.0)
     with pytest.raises(ParamError, match="did you mean GUID_TIMEOUT"):
         v.set_param("GUID_TIMEOT", 1.0, 1.0)
     with pytest.raises(ParamError, match="read-only"):
-        v.set_param(pm.SYSID_THISMAV, 9, 1.0)
-    assert v.set_param(pm.SYSID_THISMAV, 1, 1.0) == 1.0
+        v.set_param(mav.SYSID_THISMAV, 9, 1.0)
+    assert v.set_param(mav.SYSID_THISMAV, 1, 1.0) == 1.0
     with pytest.raises(ParamError):
-        v.set_param(pm.WP_LOITER_RAD, math.inf, 1.0)
-    assert v.params.get(pm.GUID_TIMEOUT) == 2.5
+        v.set_param(mav.WP_LOITER_RAD, math.inf, 1.0)
+    assert v.params.get(mav.GUID_TIMEOUT) == 2.5
 
 
 def test_param_store_api() -> None:
@@ -238,10 +238,10 @@ def test_param_store_api() -> None:
     names = ps.names()
     assert names == [s.name for s in PARAM_SPECS] and ps.count == len(names) == len(ps)
     required = {
-        pm.SIM_FLT_TYPE, pm.SIM_FLT_MU_P, pm.SIM_FLT_MU_B, pm.SIM_FLT_PERIOD, pm.SIM_FLT_START,
-        pm.SIM_SAT_ENABLE, pm.SIM_SAT_P_MAX, pm.SIM_SAT_B_MAX, pm.SIM_LINK_CUT, pm.GUID_TIMEOUT,
-        pm.FS_GCS_ENABL, pm.FS_LONG_TIMEOUT, pm.FS_LONG_ACTN, pm.MAV_GCS_SYSID, pm.SYSID_THISMAV,
-        pm.WP_LOITER_RAD, pm.AIRSPEED_CRUISE, pm.SIGNING_REQUIRE,
+        mav.SIM_FLT_TYPE, mav.SIM_FLT_MU_P, mav.SIM_FLT_MU_B, mav.SIM_FLT_PERIOD, mav.SIM_FLT_START,
+        mav.SIM_SAT_ENABLE, mav.SIM_SAT_P_MAX, mav.SIM_SAT_B_MAX, mav.SIM_LINK_CUT, mav.GUID_TIMEOUT,
+        mav.FS_GCS_ENABL, mav.FS_LONG_TIMEOUT, mav.FS_LONG_ACTN, mav.MAV_GCS_SYSID, mav.SYSID_THISMAV,
+        mav.WP_LOITER_RAD, mav.AIRSPEED_CRUISE, mav.SIGNING_REQUIRE,
     }
     assert required <= set(names) and all(len(n) <= 16 for n in names)
     for i, n in enumerate(names):
@@ -249,30 +249,30 @@ def test_param_store_api() -> None:
     with pytest.raises(ParamError):
         ps.name_at(len(names))
     defaults = ps.as_dict()
-    assert defaults[pm.GUID_TIMEOUT] == 3.0 and defaults[pm.FS_GCS_ENABL] == 0
-    assert defaults[pm.FS_LONG_TIMEOUT] == 5.0 and defaults[pm.FS_LONG_ACTN] == 1
-    assert defaults[pm.MAV_GCS_SYSID] == 255 and defaults[pm.WP_LOITER_RAD] == 200
-    assert defaults[pm.AIRSPEED_CRUISE] == pytest.approx(31.4159, abs=1e-3)
-    assert defaults[pm.SIM_SAT_P_MAX] == 45 and defaults[pm.SIM_SAT_B_MAX] == 1
-    assert defaults[pm.SIM_FLT_PERIOD] == 20
+    assert defaults[mav.GUID_TIMEOUT] == 3.0 and defaults[mav.FS_GCS_ENABL] == 0
+    assert defaults[mav.FS_LONG_TIMEOUT] == 5.0 and defaults[mav.FS_LONG_ACTN] == 1
+    assert defaults[mav.MAV_GCS_SYSID] == 255 and defaults[mav.WP_LOITER_RAD] == 200
+    assert defaults[mav.AIRSPEED_CRUISE] == pytest.approx(31.4159, abs=1e-3)
+    assert defaults[mav.SIM_SAT_P_MAX] == 45 and defaults[mav.SIM_SAT_B_MAX] == 1
+    assert defaults[mav.SIM_FLT_PERIOD] == 20
     off = [n for n in names if n.startswith("SIM_") and "MAX" not in n and "PERIOD" not in n]
     assert len(off) == 6 and all(defaults[n] == 0 for n in off)
-    assert ps.spec(pm.FS_GCS_ENABL).is_int and not ps.spec(pm.GUID_TIMEOUT).is_int
+    assert ps.spec(mav.FS_GCS_ENABL).is_int and not ps.spec(mav.GUID_TIMEOUT).is_int
     assert "GUID_TIMEOUT\x00\x00\x00\x00" in ps and ps.get("GUID_TIMEOUT\x00\x00") == 3.0
     seen: list[tuple[str, float]] = []
     unsubscribe = ps.subscribe(lambda n, val: seen.append((n, val)))
     version = ps.version
-    ps.set(pm.WP_LOITER_RAD, 150.2)
-    assert seen == [(pm.WP_LOITER_RAD, 150.0)] and ps.version == version + 1
+    ps.set(mav.WP_LOITER_RAD, 150.2)
+    assert seen == [(mav.WP_LOITER_RAD, 150.0)] and ps.version == version + 1
     unsubscribe()
-    ps.set(pm.WP_LOITER_RAD, 100)
+    ps.set(mav.WP_LOITER_RAD, 100)
     assert len(seen) == 1
     with pytest.raises(ParamError, match="unknown parameter"):
         ParamStore({"NOPE": 1.0})
     with pytest.raises(ParamError, match="outside"):
-        ParamStore({pm.FS_GCS_ENABL: 2})
+        ParamStore({mav.FS_GCS_ENABL: 2})
     with pytest.raises(ParamError, match="not a number"):
-        ps.set(pm.WP_LOITER_RAD, "abc")  # type: ignore[arg-type]
+        ps.set(mav.WP_LOITER_RAD, "abc")  # type: ignore[arg-type]
 
 
 def test_large_steps_are_substepped() -> None:
@@ -337,7 +337,7 @@ def test_formation_heading_from_the_fleet_file() -> None:
 
 
 def test_event_texts_fit_statustext() -> None:
-    v = SimVehicle(1, params=ParamStore({pm.FS_GCS_ENABL: 1}))
+    v = SimVehicle(1, params=ParamStore({mav.FS_GCS_ENABL: 1}))
     events = run(v, 20.0, setpoints_until=5.0, hb_until=2.0)
     assert events and all(len(e.text) <= 50 for e in events)
     long = VehicleEvent(0.0, "x", "y" * 80, 6)

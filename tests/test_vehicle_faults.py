@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocol import mavlink as pm
+from protocol import mavlink as mav
 from protocol.faults import NO_FAULT, FaultKind
 from protocol.mavlink import PlaneMode
 from vehicle_sim.autopilot import Setpoint
@@ -41,29 +41,29 @@ def test_from_params_mapping() -> None:
     ps = ParamStore()
     cfg = FaultConfig.from_params(ps, now_s=7.0)
     assert cfg == FaultConfig(NO_FAULT, None, False)
-    ps.set(pm.SIM_FLT_TYPE, 1)
-    ps.set(pm.SIM_FLT_MU_P, 0.1)
-    ps.set(pm.SIM_FLT_MU_B, 0.2)
+    ps.set(mav.SIM_FLT_TYPE, 1)
+    ps.set(mav.SIM_FLT_MU_P, 0.1)
+    ps.set(mav.SIM_FLT_MU_B, 0.2)
     cfg = FaultConfig.from_params(ps, now_s=7.0)
     assert cfg.fault.kind == FaultKind.CONSTANT and cfg.fault.rates == (0.1, 0.2) and cfg.fault.start_s == 7.0
     assert cfg.rates(6.9) == (0.0, 0.0) and cfg.rates(7.0) == pytest.approx((0.1, 0.2))
-    ps.set(pm.SIM_FLT_START, 20.0)  # absolute vehicle time
+    ps.set(mav.SIM_FLT_START, 20.0)  # absolute vehicle time
     assert FaultConfig.from_params(ps, now_s=7.0).fault.start_s == 20.0
-    ps.set(pm.SIM_FLT_TYPE, 3)
+    ps.set(mav.SIM_FLT_TYPE, 3)
     cfg = FaultConfig.from_params(ps, now_s=7.0)
     assert cfg.fault.kind == FaultKind.FAILURE and cfg.rates(25.0) == (1.0, 1.0)
-    ps.set(pm.SIM_FLT_TYPE, 2)
-    ps.set(pm.SIM_FLT_MU_P, 0.9)
-    ps.set(pm.SIM_FLT_MU_B, 0.9)
-    ps.set(pm.SIM_FLT_START, 0.0)
+    ps.set(mav.SIM_FLT_TYPE, 2)
+    ps.set(mav.SIM_FLT_MU_P, 0.9)
+    ps.set(mav.SIM_FLT_MU_B, 0.9)
+    ps.set(mav.SIM_FLT_START, 0.0)
     cfg = FaultConfig.from_params(ps, now_s=0.0, boot_s=0.0)
     # Table 2 scenario 2: mu_P = 0.9 sin^2(pi t / 20), mu_beta = 0.9 cos^2(pi t / 20)
     for t in (0.0, 5.0, 10.0, 33.0):
         mp, mb = cfg.rates(t)
         assert mp == pytest.approx(0.9 * math.sin(math.pi * t / 20.0) ** 2, abs=1e-12)
         assert mb == pytest.approx(0.9 * math.cos(math.pi * t / 20.0) ** 2, abs=1e-12)
-    ps.set(pm.SIM_SAT_ENABLE, 1)
-    ps.set(pm.SIM_LINK_CUT, 1)
+    ps.set(mav.SIM_SAT_ENABLE, 1)
+    ps.set(mav.SIM_LINK_CUT, 1)
     cfg = FaultConfig.from_params(ps)
     assert cfg.saturation is not None
     assert cfg.saturation.hi == (45.0, 1.0) and cfg.saturation.lo == (-45.0, -1.0)
@@ -72,8 +72,8 @@ def test_from_params_mapping() -> None:
 
 @given(st.floats(-100.0, 100.0), st.floats(-3.0, 3.0), st.floats(0.0, 1.0), st.floats(0.0, 1.0))
 def test_apply_is_fault_times_saturation(p: float, beta: float, mu_p: float, mu_b: float) -> None:
-    ps = ParamStore({pm.SIM_FLT_TYPE: 1, pm.SIM_FLT_MU_P: mu_p, pm.SIM_FLT_MU_B: mu_b, pm.SIM_SAT_ENABLE: 1,
-                     pm.SIM_SAT_P_MAX: 20.0, pm.SIM_SAT_B_MAX: 0.5})
+    ps = ParamStore({mav.SIM_FLT_TYPE: 1, mav.SIM_FLT_MU_P: mu_p, mav.SIM_FLT_MU_B: mu_b,
+                     mav.SIM_SAT_ENABLE: 1, mav.SIM_SAT_P_MAX: 20.0, mav.SIM_SAT_B_MAX: 0.5})
     out = apply(FaultConfig.from_params(ps), ActuatorCommand(p, beta), 1.0)
     assert out.thrust_n == pytest.approx((1 - mu_p) * max(-20.0, min(20.0, p)), abs=1e-9)
     assert out.beta_rad == pytest.approx((1 - mu_b) * max(-0.5, min(0.5, beta)), abs=1e-9)
@@ -85,8 +85,8 @@ def test_constant_fault_halves_thrust_and_speed_settles_at_model_equilibrium() -
     v = SimVehicle(1)
     assert v.set_mode(PlaneMode.MANUAL, 0.0)
     _steps(v, 1.0)
-    v.set_param(pm.SIM_FLT_MU_P, 0.5, 1.0)
-    v.set_param(pm.SIM_FLT_TYPE, 1, 1.0)  # SIM_FLT_START = 0: from now
+    v.set_param(mav.SIM_FLT_MU_P, 0.5, 1.0)
+    v.set_param(mav.SIM_FLT_TYPE, 1, 1.0)  # SIM_FLT_START = 0: from now
     _steps(v, 1.5)
     tel = v.telemetry()
     assert tel.thrust_n == pytest.approx(0.5 * tel.thrust_cmd_n) and tel.thrust_cmd_n == 10.0
@@ -106,8 +106,8 @@ def test_constant_fault_halves_thrust_and_speed_settles_at_model_equilibrium() -
 def test_constant_fault_in_guided_autopilot_compensates_thrust() -> None:
     """With mu_P = 0.5 in GUIDED the autopilot commands ~ twice the drag to hold the speed on the circle."""
     v = SimVehicle(1)
-    v.set_param(pm.SIM_FLT_TYPE, 1, 0.0)
-    v.set_param(pm.SIM_FLT_MU_P, 0.5, 0.0)
+    v.set_param(mav.SIM_FLT_TYPE, 1, 0.0)
+    v.set_param(mav.SIM_FLT_MU_P, 0.5, 0.0)
     _steps(v, 40.0, circle=True)
     tel = v.telemetry()
     assert tel.thrust_n == pytest.approx(0.5 * tel.thrust_cmd_n)
@@ -118,7 +118,7 @@ def test_constant_fault_in_guided_autopilot_compensates_thrust() -> None:
 def test_failure_zero_thrust_speed_decays() -> None:
     v = SimVehicle(1)
     _steps(v, 2.0, circle=True)
-    v.set_param(pm.SIM_FLT_TYPE, 3, 2.0)
+    v.set_param(mav.SIM_FLT_TYPE, 3, 2.0)
     _steps(v, 2.5, circle=True)
     tel = v.telemetry()
     assert tel.thrust_n == 0.0 and tel.beta_rad == 0.0
@@ -133,7 +133,7 @@ def test_failure_zero_thrust_speed_decays() -> None:
 
 
 def test_sincos_fault_follows_table2_profile() -> None:
-    ps = ParamStore({pm.SIM_FLT_TYPE: 2, pm.SIM_FLT_MU_P: 0.9, pm.SIM_FLT_MU_B: 0.9})
+    ps = ParamStore({mav.SIM_FLT_TYPE: 2, mav.SIM_FLT_MU_P: 0.9, mav.SIM_FLT_MU_B: 0.9})
     v = SimVehicle(1, params=ps, t0_s=100.0)
     for t_rel in (5.0, 10.0, 15.0):
         _steps(v, 100.0 + t_rel, circle=False)
@@ -150,8 +150,8 @@ def test_sincos_fault_follows_table2_profile() -> None:
 
 def test_fault_start_in_the_future() -> None:
     v = SimVehicle(1)
-    v.set_param(pm.SIM_FLT_START, 20.0, 0.0)
-    v.set_param(pm.SIM_FLT_TYPE, 3, 0.0)
+    v.set_param(mav.SIM_FLT_START, 20.0, 0.0)
+    v.set_param(mav.SIM_FLT_TYPE, 3, 0.0)
     _steps(v, 19.9)
     assert v.telemetry().thrust_n > 0.0
     _steps(v, 20.1)
@@ -160,9 +160,9 @@ def test_fault_start_in_the_future() -> None:
 
 def test_saturation_clips_applied_commands() -> None:
     v = SimVehicle(1, initial=PlaneState(-30.0, 20.0, 100.0, V0, 0.3))
-    v.set_param(pm.SIM_SAT_B_MAX, 0.2, 0.0)
-    v.set_param(pm.SIM_SAT_P_MAX, 8.0, 0.0)
-    v.set_param(pm.SIM_SAT_ENABLE, 1, 0.0)
+    v.set_param(mav.SIM_SAT_B_MAX, 0.2, 0.0)
+    v.set_param(mav.SIM_SAT_P_MAX, 8.0, 0.0)
+    v.set_param(mav.SIM_SAT_ENABLE, 1, 0.0)
     max_beta_cmd = 0.0
     t = 0.0
     while t < 30.0:
@@ -187,15 +187,15 @@ def test_saturation_off_by_default_commands_pass() -> None:
 def test_link_cut_flag_and_event() -> None:
     v = SimVehicle(1)
     assert not v.link_cut
-    v.set_param(pm.SIM_LINK_CUT, 1, 3.0)
+    v.set_param(mav.SIM_LINK_CUT, 1, 3.0)
     assert v.link_cut and v.telemetry().link_cut
     events = v.step(3.01, DT)
     cut = [e for e in events if e.kind == "link_cut"]
     assert len(cut) == 1 and cut[0].t_s == 3.0 and cut[0].severity == 4
-    v.set_param(pm.SIM_LINK_CUT, 0, 4.0)
+    v.set_param(mav.SIM_LINK_CUT, 0, 4.0)
     assert not v.link_cut
     assert [e.text for e in v.step(4.01, DT) if e.kind == "link_cut"] == ["SIM link restored"]
-    v.set_param(pm.SIM_LINK_CUT, 0, 5.0)  # unchanged: no link event
+    v.set_param(mav.SIM_LINK_CUT, 0, 5.0)  # unchanged: no link event
     assert not [e for e in v.step(5.01, DT) if e.kind == "link_cut"]
 
 
@@ -203,7 +203,7 @@ def test_params_set_directly_on_store_also_apply() -> None:
     ps = ParamStore()
     v = SimVehicle(1, params=ps)
     _steps(v, 1.0)
-    ps.set(pm.SIM_FLT_TYPE, 3)
+    ps.set(mav.SIM_FLT_TYPE, 3)
     _steps(v, 1.1)
     assert v.telemetry().thrust_n == 0.0
 
@@ -216,9 +216,9 @@ def test_scalar_apply_matches_shared_vectorized_model(kind: int, mu_p: float, mu
                                                       t: float) -> None:
     from vehicle_sim.faults import apply_reference
 
-    params = ParamStore({pm.SIM_FLT_TYPE: kind, pm.SIM_FLT_MU_P: mu_p, pm.SIM_FLT_MU_B: mu_b,
-                         pm.SIM_FLT_PERIOD: period, pm.SIM_FLT_START: start,
-                         pm.SIM_SAT_ENABLE: int(sat), pm.SIM_SAT_P_MAX: 45.0, pm.SIM_SAT_B_MAX: 1.0})
+    params = ParamStore({mav.SIM_FLT_TYPE: kind, mav.SIM_FLT_MU_P: mu_p, mav.SIM_FLT_MU_B: mu_b,
+                         mav.SIM_FLT_PERIOD: period, mav.SIM_FLT_START: start,
+                         mav.SIM_SAT_ENABLE: int(sat), mav.SIM_SAT_P_MAX: 45.0, mav.SIM_SAT_B_MAX: 1.0})
     cfg = FaultConfig.from_params(params, now_s=1.0, boot_s=0.5)
     got = apply(cfg, ActuatorCommand(p, b), t)
     ref = apply_reference(cfg, ActuatorCommand(p, b), t)

@@ -71,7 +71,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from protocol import ardupilot as pm
+from protocol import ardupilot
 from protocol.ardupilot import PlaneMode
 from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState
 from vehicle_sim.params import ParamStore
@@ -220,7 +220,7 @@ class Autopilot:
         else:
             self.setpoint = None
             self._stream = None
-        text = f"Mode {pm.mode_name(mode)}" + (f" ({reason})" if reason else "")
+        text = f"Mode {ardupilot.mode_name(mode)}" + (f" ({reason})" if reason else "")
         return [VehicleEvent(t_s, "mode", text, SEV_INFO)]
 
     def on_setpoint(self, sp: Setpoint, t_s: float) -> bool:
@@ -274,7 +274,7 @@ class Autopilot:
         return events
 
     def on_gcs_heartbeat(self, sysid: int, t_s: float) -> list[VehicleEvent]:
-        if int(sysid) != int(self.params.get(pm.MAV_GCS_SYSID)):
+        if int(sysid) != int(self.params.get(ardupilot.MAV_GCS_SYSID)):
             return []
         self._gcs_last_hb_t = t_s
         if self.gcs_failsafe:
@@ -292,12 +292,12 @@ class Autopilot:
             self.mode == PlaneMode.GUIDED
             and self._stream is not None
             and self._last_setpoint_t is not None
-            and t_s - self._last_setpoint_t > p.get(pm.GUID_TIMEOUT)
+            and t_s - self._last_setpoint_t > p.get(ardupilot.GUID_TIMEOUT)
         ):
             events.append(VehicleEvent(t_s, "guided_timeout", "Guided timeout: LOITER", SEV_WARNING))
             events += self.set_mode(PlaneMode.LOITER, t_s, state, "guided timeout")
             self.guided_timed_out = True
-        enabled = int(p.get(pm.FS_GCS_ENABL)) == 1
+        enabled = int(p.get(ardupilot.FS_GCS_ENABL)) == 1
         if self.gcs_failsafe and not enabled:
             self.gcs_failsafe = False
             events.append(VehicleEvent(t_s, "failsafe_clear", "GCS Failsafe disabled", SEV_WARNING))
@@ -306,14 +306,14 @@ class Autopilot:
             and self.armed
             and not self.gcs_failsafe
             and self._gcs_last_hb_t is not None
-            and t_s - self._gcs_last_hb_t > p.get(pm.FS_LONG_TIMEOUT)
+            and t_s - self._gcs_last_hb_t > p.get(ardupilot.FS_LONG_TIMEOUT)
         ):
             self.gcs_failsafe = True
             events += self._long_failsafe_action(t_s, state)
         return events
 
     def _long_failsafe_action(self, t_s: float, state: PlaneState) -> list[VehicleEvent]:
-        action = int(self.params.get(pm.FS_LONG_ACTN))
+        action = int(self.params.get(ardupilot.FS_LONG_ACTN))
         target: int | None
         if action == 2:
             target = None if self.mode == PlaneMode.LOITER else int(PlaneMode.LOITER)
@@ -321,7 +321,7 @@ class Autopilot:
             target = None if self.mode == PlaneMode.RTL else int(PlaneMode.RTL)
         else:
             target = int(PlaneMode.RTL) if self.mode == PlaneMode.MANUAL else None
-        name = pm.mode_name(target if target is not None else self.mode)
+        name = ardupilot.mode_name(target if target is not None else self.mode)
         events = [VehicleEvent(t_s, "failsafe", f"GCS Failsafe On: {name}", SEV_CRITICAL)]
         if target is not None:
             events += self.set_mode(target, t_s, state, "GCS failsafe")
@@ -333,8 +333,8 @@ class Autopilot:
         v = self.target_speed_mps
         p = self.params
         if v is None:
-            v = p.get(pm.AIRSPEED_CRUISE)
-        return float(_clip(v, p.get(pm.AIRSPEED_MIN), p.get(pm.AIRSPEED_MAX)))
+            v = p.get(ardupilot.AIRSPEED_CRUISE)
+        return float(_clip(v, p.get(ardupilot.AIRSPEED_MIN), p.get(ardupilot.AIRSPEED_MAX)))
 
     def command(self, t_s: float, state: PlaneState) -> ActuatorCommand:
         """Actuator command (before faults) for the current mode at ``t_s``."""
@@ -375,7 +375,7 @@ class Autopilot:
             vde += ce
         p = self.params
         speed = math.hypot(vdn, vde)
-        speed_des = _clip(speed, p.get(pm.AIRSPEED_MIN), p.get(pm.AIRSPEED_MAX))
+        speed_des = _clip(speed, p.get(ardupilot.AIRSPEED_MIN), p.get(ardupilot.AIRSPEED_MAX))
         chi_des = math.atan2(vde, vdn) if speed > 1e-6 else chi
         v = max(state.speed_mps, af_guard(self.airframe))
         kv = g.vel_gain_1ps
@@ -385,7 +385,7 @@ class Autopilot:
 
     def _loiter(self, state: PlaneState, center: tuple[float, float]) -> tuple[float, float]:
         g = self.gains
-        rad = float(self.params.get(pm.WP_LOITER_RAD))
+        rad = float(self.params.get(ardupilot.WP_LOITER_RAD))
         direction = 1.0 if rad >= 0.0 else -1.0  # +1 clockwise seen from above (ArduPlane sign)
         r_abs = max(abs(rad), MIN_LOITER_RADIUS_M)
         dn = state.north_m - center[0]

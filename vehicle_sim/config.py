@@ -25,7 +25,7 @@ from pydantic import (
     model_validator,
 )
 
-from protocol import mavlink as pm
+from protocol import mavlink as mav
 from vehicle_sim.params import ParamError, ParamStore
 
 __all__ = [
@@ -90,8 +90,8 @@ def _check_params(params: Mapping[str, float]) -> dict[str, float]:
             out[spec.name] = store.set(spec.name, value)
         except ParamError as exc:
             raise ValueError(str(exc)) from exc
-        if spec.name == pm.SYSID_THISMAV:
-            raise ValueError(f"{pm.SYSID_THISMAV} is set from the vehicle's position in the fleet")
+        if spec.name == mav.SYSID_THISMAV:
+            raise ValueError(f"{mav.SYSID_THISMAV} is set from the vehicle's position in the fleet")
     return out
 
 
@@ -99,12 +99,12 @@ class HomeConfig(BaseModel):
     """Origin of every vehicle's local NED frame (GLOBAL_POSITION_INT, DO_REPOSITION)."""
 
     model_config = _Strict
-    lat_deg: float = Field(pm.DEFAULT_HOME.lat_deg, gt=-90.0, lt=90.0)
-    lon_deg: float = Field(pm.DEFAULT_HOME.lon_deg, ge=-180.0, le=180.0)
-    alt_m: float = Field(pm.DEFAULT_HOME.alt_m, ge=-500.0, le=10000.0, description="AMSL, m")
+    lat_deg: float = Field(mav.DEFAULT_HOME.lat_deg, gt=-90.0, lt=90.0)
+    lon_deg: float = Field(mav.DEFAULT_HOME.lon_deg, ge=-180.0, le=180.0)
+    alt_m: float = Field(mav.DEFAULT_HOME.alt_m, ge=-500.0, le=10000.0, description="AMSL, m")
 
-    def to_home(self) -> pm.Home:
-        return pm.Home(self.lat_deg, self.lon_deg, self.alt_m)
+    def to_home(self) -> mav.Home:
+        return mav.Home(self.lat_deg, self.lon_deg, self.alt_m)
 
 
 class FormationConfig(BaseModel):
@@ -123,10 +123,10 @@ class FormationConfig(BaseModel):
     @field_validator("mode")
     @classmethod
     def _mode_known(cls, v: str) -> str:
-        m = pm.mode_from_name(v)
-        if m not in pm.SUPPORTED_MODES:
+        m = mav.mode_from_name(v)
+        if m not in mav.SUPPORTED_MODES:
             raise ValueError(f"mode {v!r} is not supported; use one of "
-                             f"{', '.join(sorted(x.name for x in pm.SUPPORTED_MODES))}")
+                             f"{', '.join(sorted(x.name for x in mav.SUPPORTED_MODES))}")
         return m.name
 
 

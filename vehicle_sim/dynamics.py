@@ -92,10 +92,6 @@ class AirframeParams:
         cd = self.drag_coeff_kg_per_m
         return cd * speed_mps * abs(speed_mps) + self.sideslip_drag_n_per_rad2 * beta_rad**2
 
-    def lateral_accel_mps2(self, thrust_n: float, beta_rad: float) -> float:
-        """Acceleration normal to the velocity, positive to the left (psi_V rising): (P + Y_beta) beta / m."""
-        return (thrust_n + self.side_force_n_per_rad) * beta_rad / self.mass_kg
-
     def equilibrium_speed_mps(self, thrust_n: float) -> float:
         """Straight-flight speed for a constant thrust (beta = 0): sqrt(P / c_D)."""
         return math.sqrt(max(thrust_n, 0.0) / self.drag_coeff_kg_per_m)

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from protocol import ardupilot as pm
+from protocol import ardupilot
 from protocol.faults import NO_FAULT, ActuatorFault, FaultKind, Saturation, actuate, fault_rates
 from vehicle_sim.dynamics import ActuatorCommand
 
@@ -28,8 +28,9 @@ __all__ = ["FAULT_PARAM_NAMES", "FaultConfig", "apply", "apply_reference", "rate
 
 #: Parameters whose change rebuilds the fault configuration.
 FAULT_PARAM_NAMES: frozenset[str] = frozenset(
-    {pm.SIM_FLT_TYPE, pm.SIM_FLT_MU_P, pm.SIM_FLT_MU_B, pm.SIM_FLT_PERIOD, pm.SIM_FLT_START,
-     pm.SIM_SAT_ENABLE, pm.SIM_SAT_P_MAX, pm.SIM_SAT_B_MAX, pm.SIM_LINK_CUT}
+    {ardupilot.SIM_FLT_TYPE, ardupilot.SIM_FLT_MU_P, ardupilot.SIM_FLT_MU_B, ardupilot.SIM_FLT_PERIOD,
+     ardupilot.SIM_FLT_START, ardupilot.SIM_SAT_ENABLE, ardupilot.SIM_SAT_P_MAX, ardupilot.SIM_SAT_B_MAX,
+     ardupilot.SIM_LINK_CUT}
 )
 
 
@@ -48,25 +49,25 @@ class FaultConfig:
     @staticmethod
     def from_params(params: _ParamSource, now_s: float = 0.0, boot_s: float = 0.0) -> FaultConfig:
         """From SIM_* values; ``now_s`` resolves SIM_FLT_START = 0, ``boot_s`` = sin^2 phase origin."""
-        kind = FaultKind(int(params.get(pm.SIM_FLT_TYPE)))
-        start = float(params.get(pm.SIM_FLT_START))
+        kind = FaultKind(int(params.get(ardupilot.SIM_FLT_TYPE)))
+        start = float(params.get(ardupilot.SIM_FLT_START))
         start_s = now_s if start == 0.0 else start
-        mu_p = float(params.get(pm.SIM_FLT_MU_P))
-        mu_b = float(params.get(pm.SIM_FLT_MU_B))
+        mu_p = float(params.get(ardupilot.SIM_FLT_MU_P))
+        mu_b = float(params.get(ardupilot.SIM_FLT_MU_B))
         if kind == FaultKind.NONE:
             fault = NO_FAULT
         elif kind == FaultKind.FAILURE:
             fault = ActuatorFault.failure(start_s=start_s)
         else:
             fault = ActuatorFault(
-                kind, (mu_p, mu_b), half_period_s=float(params.get(pm.SIM_FLT_PERIOD)),
+                kind, (mu_p, mu_b), half_period_s=float(params.get(ardupilot.SIM_FLT_PERIOD)),
                 start_s=start_s, phase_origin_s=boot_s,
             )
         sat = None
-        if int(params.get(pm.SIM_SAT_ENABLE)) == 1:
-            p_max = float(params.get(pm.SIM_SAT_P_MAX))
-            sat = Saturation.symmetric(p_max, float(params.get(pm.SIM_SAT_B_MAX)))
-        return FaultConfig(fault, sat, int(params.get(pm.SIM_LINK_CUT)) == 1)
+        if int(params.get(ardupilot.SIM_SAT_ENABLE)) == 1:
+            p_max = float(params.get(ardupilot.SIM_SAT_P_MAX))
+            sat = Saturation.symmetric(p_max, float(params.get(ardupilot.SIM_SAT_B_MAX)))
+        return FaultConfig(fault, sat, int(params.get(ardupilot.SIM_LINK_CUT)) == 1)
 
     def rates(self, t_s: float) -> tuple[float, float]:
         """(mu_P, mu_beta) at vehicle time ``t_s``."""

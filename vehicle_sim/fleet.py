@@ -76,7 +76,12 @@ class Fleet:
       as through a real router. Broadcasts from other senders (a client on one vehicle's own port)
       stay with that vehicle: a per-vehicle port does not turn its client into a fleet-wide peer;
     * a target that is not a fleet vehicle is counted ``rx_wrong_target`` on the receiving vehicle,
-      and a datagram on a vehicle whose link is cut is dropped there (its radio is down).
+      and a datagram on a vehicle whose link is cut is dropped there (its radio is down);
+    * a message from a merged-port sender targeted at the very vehicle whose socket it reached is
+      handled there and also offered to the others, which drop it as not theirs (``rx_wrong_target``).
+
+    The rule itself is :func:`protocol.link.router.route_of`; the table of vehicles by sysid and of
+    the merged-port addresses is a :class:`protocol.link.router.SysidTable`.
 
     Counted in :class:`EndpointStats` (``rx_routed_out`` on the receiving vehicle, ``rx_routed_in``
     on the target) and :attr:`FleetStats.routed_messages`.

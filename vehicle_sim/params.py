@@ -13,7 +13,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from protocol import ardupilot as pm
+from protocol import ardupilot
 
 __all__ = ["PARAM_SPECS", "ParamError", "ParamSpec", "ParamStore"]
 
@@ -45,44 +45,46 @@ class ParamSpec:
 
 
 PARAM_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec(pm.SYSID_THISMAV, 1, 1, 255, True,
+    ParamSpec(ardupilot.SYSID_THISMAV, 1, 1, 255, True,
               "MAVLink system id of this vehicle (set at start-up; read-only afterwards)", ""),
-    ParamSpec(pm.MAV_GCS_SYSID, pm.GCS_SYSID_DEFAULT, 1, 255, True,
+    ParamSpec(ardupilot.MAV_GCS_SYSID, ardupilot.GCS_SYSID_DEFAULT, 1, 255, True,
               "System id of the GCS whose HEARTBEATs feed the GCS failsafe", ""),
-    ParamSpec(pm.GUID_TIMEOUT, 3.0, 0.1, 5.0, False,
+    ParamSpec(ardupilot.GUID_TIMEOUT, 3.0, 0.1, 5.0, False,
               "GUIDED: no setpoint for this long -> LOITER at the current position (ArduPilot 3 s, 0.1..5)",
               "s"),
-    ParamSpec(pm.FS_GCS_ENABL, 0, 0, 1, True,
+    ParamSpec(ardupilot.FS_GCS_ENABL, 0, 0, 1, True,
               "GCS failsafe: 1 = act on loss of GCS HEARTBEAT for FS_LONG_TIMEOUT", ""),
-    ParamSpec(pm.FS_LONG_TIMEOUT, 5.0, 1.0, 300.0, False,
+    ParamSpec(ardupilot.FS_LONG_TIMEOUT, 5.0, 1.0, 300.0, False,
               "Long failsafe timeout (ArduPlane default 5 s)", "s"),
-    ParamSpec(pm.FS_LONG_ACTN, 1, 0, 2, True,
+    ParamSpec(ardupilot.FS_LONG_ACTN, 1, 0, 2, True,
               "Long failsafe action: 0 continue (RTL from MANUAL), 1 RTL, 2 glide (LOITER hold here)", ""),
-    ParamSpec(pm.WP_LOITER_RAD, 200, -32767, 32767, True,
+    ParamSpec(ardupilot.WP_LOITER_RAD, 200, -32767, 32767, True,
               "Loiter radius (negative: counter-clockwise); |r| below 10 m is flown as 10 m", "m"),
-    ParamSpec(pm.AIRSPEED_CRUISE, 10.0 * math.pi, 5.0, 60.0, False,
+    ParamSpec(ardupilot.AIRSPEED_CRUISE, 10.0 * math.pi, 5.0, 60.0, False,
               "Cruise airspeed for LOITER/RTL (the paper's operating point 10*pi m/s)", "m/s"),
-    ParamSpec(pm.AIRSPEED_MIN, 15.0, 5.0, 60.0, False,
+    ParamSpec(ardupilot.AIRSPEED_MIN, 15.0, 5.0, 60.0, False,
               "Lowest airspeed the autopilot commands (stall 12 m/s)", "m/s"),
-    ParamSpec(pm.AIRSPEED_MAX, 45.0, 5.0, 80.0, False,
+    ParamSpec(ardupilot.AIRSPEED_MAX, 45.0, 5.0, 80.0, False,
               "Highest airspeed the autopilot commands", "m/s"),
-    ParamSpec(pm.SIGNING_REQUIRE, 0, 0, 1, True,
+    ParamSpec(ardupilot.SIGNING_REQUIRE, 0, 0, 1, True,
               "1 = with a signing key, reject unsigned commands and setpoints", ""),
-    ParamSpec(pm.SIM_FLT_TYPE, 0, 0, 3, True,
+    ParamSpec(ardupilot.SIM_FLT_TYPE, 0, 0, 3, True,
               "Actuator fault: 0 none, 1 constant mu, 2 sin^2/cos^2 profile, 3 failure (mu = 1)", ""),
-    ParamSpec(pm.SIM_FLT_MU_P, 0.0, 0.0, 1.0, False,
+    ParamSpec(ardupilot.SIM_FLT_MU_P, 0.0, 0.0, 1.0, False,
               "Thrust fault rate mu_P (type 1) or amplitude a_P (type 2)", ""),
-    ParamSpec(pm.SIM_FLT_MU_B, 0.0, 0.0, 1.0, False,
+    ParamSpec(ardupilot.SIM_FLT_MU_B, 0.0, 0.0, 1.0, False,
               "Sideslip fault rate mu_beta (type 1) or amplitude a_beta (type 2)", ""),
-    ParamSpec(pm.SIM_FLT_PERIOD, 20.0, 0.1, 3600.0, False,
+    ParamSpec(ardupilot.SIM_FLT_PERIOD, 20.0, 0.1, 3600.0, False,
               "T of mu_P = a sin^2(pi t / T), mu_beta = a cos^2(pi t / T) (paper: 20 s)", "s"),
-    ParamSpec(pm.SIM_FLT_START, 0.0, 0.0, 1.0e9, False,
+    ParamSpec(ardupilot.SIM_FLT_START, 0.0, 0.0, 1.0e9, False,
               "Fault start, vehicle time; 0 = when the fault parameters are set", "s"),
-    ParamSpec(pm.SIM_SAT_ENABLE, 0, 0, 1, True,
+    ParamSpec(ardupilot.SIM_SAT_ENABLE, 0, 0, 1, True,
               "Actuator saturation: 1 = clip |P| <= SIM_SAT_P_MAX, |beta| <= SIM_SAT_B_MAX", ""),
-    ParamSpec(pm.SIM_SAT_P_MAX, 45.0, 0.1, 1000.0, False, "Thrust saturation bound (paper: 45 N)", "N"),
-    ParamSpec(pm.SIM_SAT_B_MAX, 1.0, 0.01, 1.5, False, "Sideslip saturation bound (paper: 1 rad)", "rad"),
-    ParamSpec(pm.SIM_LINK_CUT, 0, 0, 1, True,
+    ParamSpec(ardupilot.SIM_SAT_P_MAX, 45.0, 0.1, 1000.0, False,
+              "Thrust saturation bound (paper: 45 N)", "N"),
+    ParamSpec(ardupilot.SIM_SAT_B_MAX, 1.0, 0.01, 1.5, False,
+              "Sideslip saturation bound (paper: 1 rad)", "rad"),
+    ParamSpec(ardupilot.SIM_LINK_CUT, 0, 0, 1, True,
               "Communication fault: 1 = the vehicle's MAVLink link is cut", ""),
 )
 

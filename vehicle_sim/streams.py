@@ -32,6 +32,7 @@ from protocol import ardupilot
 from protocol import mavlink as mav
 from protocol.link.encoder import Encoder
 from protocol.mavlink import mavlink2 as ml
+from vehicle_sim.config import TelemetryRates
 from vehicle_sim.vehicle import Telemetry
 
 __all__ = [
@@ -331,8 +332,8 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
 }
 
 
-def default_rates_hz(rates: object) -> dict[int, float]:
-    """Default rate (Hz, 0 = off) per stream from a ``TelemetryRates``-like object (its ``*_hz`` fields)."""
+def default_rates_hz(rates: TelemetryRates) -> dict[int, float]:
+    """Default rate (Hz, 0 = off) per stream from the ``[telemetry]`` table."""
     return {s.msgid: float(getattr(rates, s.rate_field)) if s.rate_field else 0.0 for s in STREAMS}
 
 

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
-from protocol import ardupilot as pm
+from protocol import ardupilot
 from protocol.ardupilot import SUPPORTED_MODES, PlaneMode
 from vehicle_sim import dynamics
 from vehicle_sim.autopilot import (
@@ -111,7 +111,7 @@ class SimVehicle:
             raise ValueError(f"sysid must be in 1..255, got {sysid}")
         self.sysid = int(sysid)
         self.params = params if params is not None else ParamStore()
-        self.params.set(pm.SYSID_THISMAV, self.sysid)
+        self.params.set(ardupilot.SYSID_THISMAV, self.sysid)
         self.airframe = airframe
         self.state = initial if initial is not None else PlaneState(
             0.0, 0.0, 100.0, airframe.cruise_speed_mps, 0.0
@@ -267,7 +267,8 @@ class SimVehicle:
     def change_speed(self, speed_mps: float) -> bool:
         """MAV_CMD_DO_CHANGE_SPEED: cruise airspeed (LOITER/RTL/guided loiter), AIRSPEED_MIN..MAX."""
         p = self.params
-        if not (math.isfinite(speed_mps) and p.get(pm.AIRSPEED_MIN) <= speed_mps <= p.get(pm.AIRSPEED_MAX)):
+        lo, hi = p.get(ardupilot.AIRSPEED_MIN), p.get(ardupilot.AIRSPEED_MAX)
+        if not (math.isfinite(speed_mps) and lo <= speed_mps <= hi):
             return False
         self.autopilot.target_speed_mps = float(speed_mps)
         return True
@@ -275,8 +276,8 @@ class SimVehicle:
     def set_param(self, name: str, value: float, t_s: float) -> float:
         """PARAM_SET: validate and store (ParamError if invalid); fault parameters act at once."""
         spec = self.params.spec(name)
-        if spec.name == pm.SYSID_THISMAV and round(float(value)) != self.sysid:
-            raise ParamError(f"{pm.SYSID_THISMAV} is read-only in the simulator (is {self.sysid})")
+        if spec.name == ardupilot.SYSID_THISMAV and round(float(value)) != self.sysid:
+            raise ParamError(f"{ardupilot.SYSID_THISMAV} is read-only in the simulator (is {self.sysid})")
         self._param_time = t_s
         try:
             return self.params.set(spec.name, value)
@@ -325,7 +326,7 @@ def line_formation(
         raise ValueError(f"offsets_xz_m needs {count - 1} entries, got {len(offsets_xz_m)}")
     if not math.isfinite(heading_deg):
         raise ValueError(f"heading_deg must be finite, got {heading_deg}")
-    psi_v = pm.wrap_pi(pm.psi_v_from_yaw(math.radians(heading_deg)))  # 225 deg -> 3 pi / 4
+    psi_v = ardupilot.wrap_pi(ardupilot.psi_v_from_yaw(math.radians(heading_deg)))  # 225 deg -> 3 pi / 4
     states = []
     for i in range(count):
         if i == 0:
