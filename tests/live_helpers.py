@@ -102,10 +102,11 @@ class Proc:
             self.proc.send_signal(sig)
         try:
             rc = self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
+        except subprocess.TimeoutExpired as exc:
             self.proc.kill()
             self.proc.wait(5)
-            raise AssertionError(f"{self.argv} did not stop within {timeout} s after {sig!r}:\n{self.text()}")
+            raise AssertionError(
+                f"{self.argv} did not stop within {timeout} s after {sig!r}:\n{self.text()}") from exc
         for t in self._threads:
             t.join(2.0)
         return rc

@@ -6,6 +6,7 @@ LOCAL_POSITION_NED (not from the ground station's own figures).
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 import signal
@@ -116,7 +117,7 @@ def test_a_cut_link_is_lost_within_0_3_s_of_its_last_frame(tmp_path: Path, procs
 def _ace(samples: list[tuple[float, dict[int, float]]]) -> float:
     """Integral of the squared formation errors (m^2 s) from probe samples (t, {sysid: |e|})."""
     total = 0.0
-    for (t0, e0), (t1, _) in zip(samples, samples[1:], strict=False):
+    for (t0, e0), (t1, _) in itertools.pairwise(samples):
         total += sum(v * v for v in e0.values()) * (t1 - t0)
     return total
 

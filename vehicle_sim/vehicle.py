@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
-from protocol import ardupilot as pm
+from protocol import ardupilot
 from protocol.ardupilot import SUPPORTED_MODES, PlaneMode
 from vehicle_sim import dynamics
 from vehicle_sim.autopilot import (
@@ -111,7 +111,7 @@ class SimVehicle:
             raise ValueError(f"sysid must be in 1..255, got {sysid}")
         self.sysid = int(sysid)
         self.params = params if params is not None else ParamStore()
-        self.params.set(pm.SYSID_THISMAV, self.sysid)
+        self.params.set(ardupilot.SYSID_THISMAV, self.sysid)
         self.airframe = airframe
         self.state = initial if initial is not None else PlaneState(
             0.0, 0.0, 100.0, airframe.cruise_speed_mps, 0.0
@@ -190,7 +190,7 @@ class SimVehicle:
             events += fs
         tc = self._timed_cut
         if tc is not None and t_s > tc[1]:
-            self.params.set(pm.SIM_LINK_CUT_S, 0.0)  # the cut is over: back by itself
+            self.params.set(ardupilot.SIM_LINK_CUT_S, 0.0)  # the cut is over: back by itself
             events += self._pending
             self._pending = []
         return events
@@ -277,7 +277,8 @@ class SimVehicle:
     def change_speed(self, speed_mps: float) -> bool:
         """MAV_CMD_DO_CHANGE_SPEED: cruise airspeed (LOITER/RTL/guided loiter), AIRSPEED_MIN..MAX."""
         p = self.params
-        if not (math.isfinite(speed_mps) and p.get(pm.AIRSPEED_MIN) <= speed_mps <= p.get(pm.AIRSPEED_MAX)):
+        lo, hi = p.get(ardupilot.AIRSPEED_MIN), p.get(ardupilot.AIRSPEED_MAX)
+        if not (math.isfinite(speed_mps) and lo <= speed_mps <= hi):
             return False
         self.autopilot.target_speed_mps = float(speed_mps)
         return True
@@ -285,8 +286,8 @@ class SimVehicle:
     def set_param(self, name: str, value: float, t_s: float) -> float:
         """PARAM_SET: validate and store (ParamError if invalid); fault parameters act at once."""
         spec = self.params.spec(name)
-        if spec.name == pm.SYSID_THISMAV and round(float(value)) != self.sysid:
-            raise ParamError(f"{pm.SYSID_THISMAV} is read-only in the simulator (is {self.sysid})")
+        if spec.name == ardupilot.SYSID_THISMAV and round(float(value)) != self.sysid:
+            raise ParamError(f"{ardupilot.SYSID_THISMAV} is read-only in the simulator (is {self.sysid})")
         self._param_time = t_s
         try:
             return self.params.set(spec.name, value)
@@ -296,11 +297,12 @@ class SimVehicle:
     def _on_param(self, name: str, value: float) -> None:
         t = self._param_time if self._param_time is not None else self.t_s
         self._pending.append(VehicleEvent(t, "param", f"{name} = {value:g}"[:50], SEV_INFO))
-        if name == pm.SIM_LINK_CUT_S:
+        if name == ardupilot.SIM_LINK_CUT_S:
             was = self._timed_cut is not None
             self._timed_cut = (t, t + value) if value > 0.0 else None
             if self._timed_cut is not None:
-                self._pending.append(VehicleEvent(t, "link_cut", f"SIM link cut for {value:g} s", SEV_WARNING))
+                msg = f"SIM link cut for {value:g} s"
+                self._pending.append(VehicleEvent(t, "link_cut", msg, SEV_WARNING))
             elif was:
                 self._pending.append(VehicleEvent(t, "link_cut", "SIM link restored", SEV_WARNING))
         if name in FAULT_PARAM_NAMES:
@@ -342,7 +344,7 @@ def line_formation(
         raise ValueError(f"offsets_xz_m needs {count - 1} entries, got {len(offsets_xz_m)}")
     if not math.isfinite(heading_deg):
         raise ValueError(f"heading_deg must be finite, got {heading_deg}")
-    psi_v = pm.wrap_pi(pm.psi_v_from_yaw(math.radians(heading_deg)))  # 225 deg -> 3 pi / 4
+    psi_v = ardupilot.wrap_pi(ardupilot.psi_v_from_yaw(math.radians(heading_deg)))  # 225 deg -> 3 pi / 4
     states = []
     for i in range(count):
         if i == 0:
