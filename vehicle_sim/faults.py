@@ -30,7 +30,8 @@ __all__ = ["FAULT_PARAM_NAMES", "FaultConfig", "apply", "apply_reference", "rate
 #: Parameters whose change rebuilds the fault configuration.
 FAULT_PARAM_NAMES: frozenset[str] = frozenset(
     {ardupilot.SIM_FLT_TYPE, ardupilot.SIM_FLT_MU_P, ardupilot.SIM_FLT_MU_B, ardupilot.SIM_FLT_PERIOD,
-     ardupilot.SIM_FLT_START, ardupilot.SIM_FLT_T0, ardupilot.SIM_SAT_ENABLE, ardupilot.SIM_SAT_P_MAX, ardupilot.SIM_SAT_B_MAX, ardupilot.SIM_LINK_CUT}
+     ardupilot.SIM_FLT_START, ardupilot.SIM_FLT_T0, ardupilot.SIM_SAT_ENABLE,
+     ardupilot.SIM_SAT_P_MAX, ardupilot.SIM_SAT_B_MAX, ardupilot.SIM_LINK_CUT}
 )
 
 
