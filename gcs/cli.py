@@ -32,22 +32,25 @@ def _err(msg: str) -> None:
 def _cmd_synth(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from gcs.control import model, synthesis
+    from gcs.control import model
+    from gcs.control.design_cache import default_design
+    from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
+    from gcs.control.paper_lmi import diagnose_paper_lmi
 
     lo, hi = args.lambda_lo, args.lambda_hi
     if not (0 < lo < hi):
         _err(f"--lambda-lo/--lambda-hi must satisfy 0 < lo < hi, got {lo}, {hi}")
         return 2
-    d = synthesis.DEFAULT_GAIN_BOUND
+    d = DEFAULT_GAIN_BOUND
     decay = d.center - d.radius if args.decay_rate is None else args.decay_rate
     fastest = d.center + d.radius if args.max_rate is None else args.max_rate
     if not (0 < decay < fastest):
         _err(f"--decay-rate/--max-rate must satisfy 0 < decay < max, got {decay:g}, {fastest:g}")
         return 2
-    bound = synthesis.GainBound.disk_from_rates(decay, fastest)
+    bound = GainBound.disk_from_rates(decay, fastest)
     plant = model.paper_plant()
-    design, obs = synthesis.default_design(plant, (lo, hi), bound)
-    diag = synthesis.diagnose_paper_lmi(plant, obs.L, [lo, hi]) if args.paper_lmi else None
+    design, obs = default_design(plant, (lo, hi), bound)
+    diag = diagnose_paper_lmi(plant, obs.L, [lo, hi]) if args.paper_lmi else None
     if args.json:
         doc: dict[str, Any] = dict(design.to_json())
         doc["L"] = np.asarray(obs.L).tolist()
@@ -135,6 +138,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 # --- parser ------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    from gcs.control.paper import LAMBDA_INTERVAL
+
     p = argparse.ArgumentParser(prog="gcs", description="FRFTC fixed-wing formation ground station")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -142,8 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("synth", help="synthesize the FRFTC gain and the observer")
     s.add_argument("--json", action="store_true", help="print the design as JSON")
     s.add_argument("--paper-lmi", action="store_true", help="also diagnose Theorem 2's LMI as printed")
-    s.add_argument("--lambda-lo", type=float, default=0.1, metavar="X", help="lower end of lambda (0.1)")
-    s.add_argument("--lambda-hi", type=float, default=5.5, metavar="Y", help="upper end of lambda (5.5)")
+    lam_lo, lam_hi = LAMBDA_INTERVAL
+    s.add_argument("--lambda-lo", type=float, default=lam_lo, metavar="X",
+                   help=f"lower end of lambda ({lam_lo})")
+    s.add_argument("--lambda-hi", type=float, default=lam_hi, metavar="Y",
+                   help=f"upper end of lambda ({lam_hi})")
     s.add_argument("--decay-rate", type=float, default=None, metavar="R",
                    help="gain bound: closed-loop decay rate > R 1/s (default 0.1)")
     s.add_argument("--max-rate", type=float, default=None, metavar="R",

@@ -26,9 +26,11 @@ from numpy.typing import ArrayLike, NDArray
 #: Number of actuator channels: thrust P [N] and sideslip beta_B [rad].
 N_INPUTS = 2
 
-#: Table 2, scenario 3: P in [-45, 45] N, beta_B in [-1, 1] rad.
-PAPER_SATURATION_LO: tuple[float, float] = (-45.0, -1.0)
-PAPER_SATURATION_HI: tuple[float, float] = (45.0, 1.0)
+#: Table 2, scenario 3: |P| <= 45 N, |beta_B| <= 1 rad. The one definition of the paper's input
+#: bounds: the saturation range below and the diagonal of D_a in the H-infinity design (gcs).
+PAPER_INPUT_BOUNDS: tuple[float, float] = (45.0, 1.0)
+PAPER_SATURATION_LO: tuple[float, float] = (-PAPER_INPUT_BOUNDS[0], -PAPER_INPUT_BOUNDS[1])
+PAPER_SATURATION_HI: tuple[float, float] = PAPER_INPUT_BOUNDS
 
 
 class FaultKind(IntEnum):

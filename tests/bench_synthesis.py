@@ -8,8 +8,9 @@ from __future__ import annotations
 import statistics
 import time
 
+from gcs.control.frftc_lmi import synthesize_frftc
+from gcs.control.luenberger import observer_gain
 from gcs.control.model import paper_plant
-from gcs.control.synthesis import observer_gain, synthesize_frftc
 
 
 def run(repeats: int = 5) -> dict[str, float]:

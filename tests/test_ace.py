@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from gcs.control.ace import SlidingAce, ace_value, l2_entries, sample_weights
+from gcs.control.checks import DimensionError
 
 
 def test_table3_ace_is_mean_of_ten_entries() -> None:
@@ -92,7 +93,7 @@ def test_sliding_bounded_memory_and_validation() -> None:
     assert s.value() == pytest.approx(50.0)
     with pytest.raises(ValueError, match="increase"):
         s.push(10.0, np.ones((1, 2)))
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(DimensionError, match=r"err: expected shape \(1, 2\), got \(2, 2\)"):
         s.push(1000.0, np.ones((2, 2)))
     with pytest.raises(ValueError):
         SlidingAce(0.0, 1)

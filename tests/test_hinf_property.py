@@ -20,7 +20,10 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.control import model, synthesis, topology
+from gcs.control import model, topology
+from gcs.control.design_cache import default_design
+from gcs.control.hinf import hinf_norm
+from gcs.control.paper import INPUT_BOUNDS
 from gcs.offline import simulator as sim
 from gcs.offline.config import ScenarioConfig
 
@@ -52,7 +55,7 @@ def _run(table2: list[int], topo: str, n: int, followers: list[int], mu: tuple[f
     (b,) = sim.run_scenarios([cfg])
     dt = cfg.sim.dt_s
     e = b.err[:-1, 0, 1:]  # followers' x/z errors, aligned with the held inputs
-    w = (b.u_app[:, 0, 1:] - b.u_cmd[:, 0, 1:]) / np.asarray(model.INPUT_BOUNDS)
+    w = (b.u_app[:, 0, 1:] - b.u_cmd[:, 0, 1:]) / np.asarray(INPUT_BOUNDS)
     energy_w = float((w**2).sum() * dt)
     assert np.abs(b.err[:, 0, 0]).max() < 1e-3  # the leader is on its reference: e = Phi exactly
     return float(np.sqrt((e**2).sum() * dt / energy_w)) if energy_w > 1e-9 else 0.0, b.runs[0]
@@ -82,9 +85,9 @@ def test_fixed_graph_gain_below_the_modes_hinf_norm(f: dict[str, Any], topo: str
     ratio, run = _run(list(f["table2"]), topo, n, _followers(f["followers_mask"], n), f["mu"], f["amp"],
                       f["start_s"])
     plant = model.paper_plant()
-    ba = synthesis.input_matrix_fault(plant)
+    ba = model.fault_input_matrix(plant)
     lams = topology.preset(topo, n).eigenvalues()
-    bound = max(synthesis.hinf_norm(plant.A + lam * plant.B @ run.K, ba, plant.C) for lam in lams)
+    bound = max(hinf_norm(plant.A + lam * plant.B @ run.K, ba, plant.C) for lam in lams)
     assert ratio <= bound * SAMPLING_SLACK, (ratio, bound)
 
 
@@ -95,7 +98,7 @@ def test_switching_graphs_gain_below_certified_gamma(f: dict[str, Any], switch: 
     table2 = [*f["table2"], switch]
     ratio, run = _run(table2, "full" if switch == 5 else "line", n, _followers(f["followers_mask"], n),
                       f["mu"], f["amp"], f["start_s"])
-    design, _ = synthesis.default_design()
+    design, _ = default_design()
     assert np.allclose(run.K, design.K)  # the simulated gain is the certified one
     assert design.covers(topology.line(n).eigenvalues()) and design.covers(topology.full(n).eigenvalues())
     assert ratio <= design.gamma * SAMPLING_SLACK, (ratio, design.gamma)
@@ -104,10 +107,10 @@ def test_switching_graphs_gain_below_certified_gamma(f: dict[str, Any], switch: 
 def test_the_bound_is_not_vacuous() -> None:
     """The measured gain sits near the certified bound, and a weaker (uncertified) gain breaks it."""
     plant = model.paper_plant()
-    ba = synthesis.input_matrix_fault(plant)
+    ba = model.fault_input_matrix(plant)
     lams = topology.full(4).eigenvalues()
     ratio, run = _run([1], "full", 4, [1], (0.5, 0.5), 0.9, 1.0)
-    bound = max(synthesis.hinf_norm(plant.A + lam * plant.B @ run.K, ba, plant.C) for lam in lams)
+    bound = max(hinf_norm(plant.A + lam * plant.B @ run.K, ba, plant.C) for lam in lams)
     assert 0.2 * bound < ratio <= bound  # the fault excites the loop near its worst case
     weak = (0.05 * np.asarray(run.K)).tolist()
     weak_ratio, _ = _run([1], "full", 4, [1], (0.5, 0.5), 0.9, 1.0, k=weak)

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.control import topology
+from gcs.control.checks import DimensionError
 from gcs.control.law import (
     ConsensusLaw,
     FormationError,
@@ -54,7 +55,7 @@ def test_check_formation_rejects_infeasible_and_names_follower() -> None:
     assert isinstance(exc.value, ValueError)
     with pytest.raises(FormationError, match="follower 1"):
         check_formation(PLANT, np.array([[0.0, 0.0, 0.0, 0.0]]), hdot=np.array([[0.0, 1.0, 0.0, 0.0]]))
-    with pytest.raises(FormationError, match="shape"):
+    with pytest.raises(DimensionError, match=r"h: expected shape \(2, 4\), got \(2, 3\)"):
         check_formation(PLANT, np.zeros((2, 3)))
 
 
@@ -162,6 +163,6 @@ def test_leader_input_and_shapes() -> None:
     v = np.array([200.0, 0.0])
     u0 = leader_input(K, x_ref, U, x_ref @ v, v)
     assert np.allclose(u0, U @ v)
-    with pytest.raises(ValueError, match="K must be"):
+    with pytest.raises(DimensionError, match=r"K: expected shape \(2, 4\), got \(4, 2\)"):
         ConsensusLaw.build(PLANT, np.zeros((4, 2)), U)
     assert consensus_term(np.eye(2), K, np.zeros((2, 4))).shape == (2, 2)

@@ -9,18 +9,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gcs.control.checks import DimensionError, check_matrix
 from gcs.control.model import (
-    INPUT_BOUNDS,
     AssumptionError,
-    DimensionError,
     OperatingPoint,
     Plant,
     check_assumption1,
-    check_matrix,
     exosystem,
     linearize,
     paper_plant,
 )
+from gcs.control.paper import INPUT_BOUNDS
 
 
 def test_paper_plant_numbers() -> None:

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.control import topology
+from gcs.control.checks import DimensionError
 from gcs.control.model import exosystem, paper_plant
 from gcs.control.observers import (
     DiscreteDistributedObserver,
@@ -88,7 +89,7 @@ def test_discrete_observer_converges_and_tracks_moving_target() -> None:
 def test_discrete_observer_rejects_unstable_dt_and_bad_shapes() -> None:
     with pytest.raises(ValueError, match="unstable"):
         DiscreteObserver.from_plant(PLANT, L_GAIN * 50, 1.0)
-    with pytest.raises(ValueError, match="L must be"):
+    with pytest.raises(DimensionError, match=r"L: expected shape \(4, 2\), got \(2, 4\)"):
         DiscreteObserver.from_plant(PLANT, np.zeros((2, 4)), 0.01)
 
 

@@ -11,25 +11,22 @@ import scipy.linalg as sla
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.control.model import INPUT_BOUNDS, AssumptionError, DimensionError, Plant, exosystem, paper_plant
-from gcs.control.synthesis import (
-    DEFAULT_GAIN_BOUND,
-    FrftcDesign,
-    GainBound,
-    default_design,
-    diagnose_paper_lmi,
-    hinf_norm,
-    leader_reference,
-    observer_gain,
-    regulator_equations,
-    regulator_for_eigenvalue,
-    synthesize_flqr,
-    synthesize_frftc,
-)
+from gcs.control.checks import DimensionError
+from gcs.control.design_cache import default_design
+from gcs.control.designs import FrftcDesign
+from gcs.control.flqr import synthesize_flqr
+from gcs.control.frftc_lmi import synthesize_frftc
+from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
+from gcs.control.hinf import hinf_norm
+from gcs.control.luenberger import observer_gain
+from gcs.control.model import AssumptionError, Plant, exosystem, paper_plant
+from gcs.control.paper import INPUT_BOUNDS
+from gcs.control.paper_lmi import diagnose_paper_lmi
+from gcs.control.regulator import leader_reference, regulator_equations, regulator_for_eigenvalue
 from gcs.control.topology import full, line
 
 PLANT = paper_plant()
-BA = PLANT.B @ np.diag(INPUT_BOUNDS)
+BA = PLANT.B @ np.diag(INPUT_BOUNDS)  # rebuilt here, independent of model.fault_input_matrix
 
 
 @pytest.fixture(scope="module")
@@ -217,7 +214,7 @@ def test_paper_lmi_is_infeasible_with_reason() -> None:
     L = observer_gain(PLANT).L
     diag = diagnose_paper_lmi(PLANT, L, line(4).eigenvalues())
     assert not diag.feasible and "infeasible" in diag.status
-    assert diag.vpsi_block == [[0.0, 0.0], [0.0101, 0.0]]
+    assert diag.unmeasured_block == ((0.0, 0.0), (0.0101, 0.0))
     assert diag.xi2_eigs[-1] > 0
     for part in ("measures only x, z", "(v, psi_V) block", "whatever L is", "zero diagonal", "max eig(Xi2)"):
         assert part in diag.reason
@@ -239,7 +236,7 @@ def test_paper_lmi_feasible_when_everything_is_measured() -> None:
     P = Plant(PLANT.A, PLANT.B, np.eye(4), np.zeros((4, 2)))
     diag = diagnose_paper_lmi(P, PLANT.A + np.eye(4), [0.5, 2.0])
     assert diag.feasible and diag.status == "optimal" and "feasible" in diag.reason
-    assert diag.vpsi_block == []
+    assert diag.unmeasured_block == ()
 
 
 # --- FLQR ------------------------------------------------------------------------------------------

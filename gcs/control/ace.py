@@ -22,6 +22,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gcs.control.checks import check_matrix
+
 F64 = NDArray[np.float64]
 L2Mode = Literal["integral", "sum"]
 MODES: tuple[str, ...] = ("integral", "sum")
@@ -78,6 +80,14 @@ class SlidingAce:
     Memory is bounded by ``max_samples``; when more samples fall in the window the oldest are
     dropped (the window then covers the newest ``max_samples`` samples).
 
+    Why the running sums never go negative (no clamp hides a drift): a push adds a non-negative
+    contribution ``w e^2``, and a floating-point sum of non-negative numbers is non-negative; only
+    the removal of an old sample can leave a negative (round-off) entry, and right after the
+    removals a negative entry triggers the exact re-sum of the buffer, itself a sum of non-negative
+    numbers. Between re-sums (at most ``len(buffer)`` removals apart) an entry differs from the
+    exact window sum by round-off only: about ``eps`` times the number of additions and removals
+    since the last re-sum times the largest running sum in that time.
+
     In ``integral`` mode a sample's weight is its interval to the previous sample (backward
     rectangle: causal, so ``value()`` is final at each push); the first sample weighs
     ``first_dt_s`` (default 0). On a uniform grid it matches :func:`l2_entries` over the same
@@ -99,6 +109,8 @@ class SlidingAce:
             raise ValueError(f"n_vehicles must be >= 1, got {n_vehicles}")
         if max_samples < 1:
             raise ValueError(f"max_samples must be >= 1, got {max_samples}")
+        if not (first_dt_s >= 0.0 and math.isfinite(first_dt_s)):
+            raise ValueError(f"first_dt_s must be >= 0 and finite, got {first_dt_s}")
         self.window_s = float(window_s)
         self.n_vehicles = int(n_vehicles)
         self.mode: L2Mode = mode
@@ -119,9 +131,7 @@ class SlidingAce:
         self._pops = 0
 
     def push(self, t_s: float, err: ArrayLike) -> None:
-        e = np.asarray(err, dtype=float)
-        if e.shape != (self.n_vehicles, 2):
-            raise ValueError(f"err must have shape ({self.n_vehicles}, 2), got {e.shape}")
+        e = check_matrix("err", err, (self.n_vehicles, 2))
         if not math.isfinite(t_s):
             raise ValueError(f"t_s must be finite, got {t_s}")
         if self._t_last is not None and t_s <= self._t_last:
@@ -138,7 +148,7 @@ class SlidingAce:
             _, old = self._buf.popleft()
             self._sum -= old
             self._pops += 1
-        if self._pops >= max(len(self._buf), 1):
+        if self._pops >= max(len(self._buf), 1) or bool(np.any(self._sum < 0.0)):
             self._resum()
 
     def _resum(self) -> None:
@@ -148,7 +158,8 @@ class SlidingAce:
         self._pops = 0
 
     def entries(self) -> F64:
-        return np.maximum(self._sum, 0.0)
+        """Per-vehicle squared norms ``(N, 2)`` over the window (a copy; never negative)."""
+        return self._sum.copy()
 
     def value(self) -> float:
         return float(np.mean(self.entries()))

@@ -31,6 +31,8 @@ import scipy.linalg
 import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 
+from gcs.control.checks import check_matrix
+
 F64 = NDArray[np.float64]
 
 
@@ -40,9 +42,7 @@ class FormationError(ValueError):
 
 def input_split(b: ArrayLike) -> tuple[F64, F64]:
     """``(Bhat, Bbar)``: left inverse (m x n) and left null-space basis ((n-m) x n) of B (n x m)."""
-    b_ = np.asarray(b, dtype=float)
-    if b_.ndim != 2:
-        raise ValueError(f"B must be a matrix, got shape {b_.shape}")
+    b_ = check_matrix("B", b, (None, None))
     if np.linalg.matrix_rank(b_) < b_.shape[1]:
         raise ValueError("B must have full column rank (Assumption 1)")
     bhat = np.linalg.pinv(b_)
@@ -63,15 +63,12 @@ def check_formation(plant: Any, h: ArrayLike, hdot: ArrayLike | None = None, tol
     """Raise :class:`FormationError` when (18) ``Bbar (A h_i - hdot_i) = 0`` fails for a follower.
 
     ``h`` is ``(N, n)`` (row ``k`` is follower ``k + 1``); ``hdot`` defaults to zero (a fixed
-    formation). The tolerance is relative to ``max(1, |A h_i - hdot_i|)``.
+    formation). The tolerance is relative to ``max(1, |A h_i - hdot_i|)``. A wrong shape raises
+    DimensionError.
     """
-    h_ = np.atleast_2d(np.asarray(h, dtype=float))
     n = np.asarray(plant.A).shape[0]
-    if h_.ndim != 2 or h_.shape[1] != n:
-        raise FormationError(f"formation vectors must have shape (N, {n}), got {h_.shape}")
-    hd = np.zeros_like(h_) if hdot is None else np.atleast_2d(np.asarray(hdot, dtype=float))
-    if hd.shape != h_.shape:
-        raise FormationError(f"hdot must have the shape of h {h_.shape}, got {hd.shape}")
+    h_ = check_matrix("h", np.atleast_2d(np.asarray(h, dtype=float)), (None, n))
+    hd = np.zeros_like(h_) if hdot is None else check_matrix("hdot", np.atleast_2d(hdot), h_.shape)
     res = formation_residual(plant.A, plant.B, h_, hd)
     drive = np.linalg.norm(h_ @ np.asarray(plant.A, float).T - hd, axis=-1)
     for k in range(h_.shape[0]):
@@ -131,12 +128,9 @@ class ConsensusLaw:
     def build(plant: Any, k: ArrayLike, u_ff: ArrayLike) -> ConsensusLaw:
         a = np.asarray(plant.A, dtype=float)
         b = np.asarray(plant.B, dtype=float)
-        k_ = np.asarray(k, dtype=float)
-        u_ = np.asarray(u_ff, dtype=float)
-        if k_.shape != (b.shape[1], a.shape[0]):
-            raise ValueError(f"K must be {b.shape[1]}x{a.shape[0]}, got {k_.shape}")
-        if u_.ndim != 2 or u_.shape[0] != b.shape[1]:
-            raise ValueError(f"U must have {b.shape[1]} rows, got shape {u_.shape}")
+        m, n = b.shape[1], a.shape[0]
+        k_ = check_matrix("K", k, (m, n))
+        u_ = check_matrix("U", u_ff, (m, None))
         bhat, _ = input_split(b)
         return ConsensusLaw(k_, u_, a, bhat)
 

@@ -13,58 +13,29 @@ from typing import Any
 
 import numpy as np
 
+from gcs.control import paper
+from gcs.control.checks import DimensionError, check_matrix, check_square, read_only
+
 __all__ = [
-    "INPUT_BOUNDS",
     "AssumptionError",
-    "DimensionError",
     "OperatingPoint",
     "Plant",
     "check_assumption1",
-    "check_matrix",
+    "check_plant",
     "controllability_matrix",
     "exosystem",
+    "fault_input_matrix",
     "linearize",
     "paper_plant",
     "undetectable_modes",
 ]
 
-# Diagonal of D_a (Table 2 saturation bounds): |P| <= 45 N, |beta_B| <= 1 rad.
-INPUT_BOUNDS: np.ndarray = np.array([45.0, 1.0])
-INPUT_BOUNDS.setflags(write=False)
-
 # Rank decisions: relative to the largest singular value, as numpy.linalg.matrix_rank does.
 _RANK_RTOL = 1e-9
 
 
-class DimensionError(ValueError):
-    """A matrix argument has the wrong shape (message names the argument, expected and actual)."""
-
-
 class AssumptionError(ValueError):
     """Assumption 1 of the paper fails: (A, B) controllable, B full column rank, (A, C) detectable."""
-
-
-def check_matrix(name: str, M: Any, shape: tuple[int, int]) -> np.ndarray:
-    """Return ``M`` as a finite float 2-D array of ``shape`` or raise :class:`DimensionError`.
-
-    One checking helper for every entry point (python-control style), so every shape error says
-    which argument, what was expected and what came.
-    """
-    try:
-        arr = np.array(M, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise DimensionError(f"{name}: expected a real {shape[0]}x{shape[1]} matrix, got {M!r}") from exc
-    if arr.ndim != 2 or arr.shape != tuple(shape):
-        raise DimensionError(f"{name}: expected shape {tuple(shape)}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise DimensionError(f"{name}: entries must be finite")
-    return arr
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,21 +48,13 @@ class Plant:
     D: np.ndarray
 
     def __post_init__(self) -> None:
-        A = np.asarray(self.A, dtype=float)
-        if A.ndim != 2 or A.shape[0] != A.shape[1]:
-            raise DimensionError(f"A: expected a square matrix, got shape {A.shape}")
+        A = check_square("A", self.A)
         n = A.shape[0]
-        B = np.asarray(self.B, dtype=float)
-        if B.ndim != 2:
-            raise DimensionError(f"B: expected shape ({n}, m), got {B.shape}")
-        C = np.asarray(self.C, dtype=float)
-        if C.ndim != 2:
-            raise DimensionError(f"C: expected shape (p, {n}), got {C.shape}")
-        m, p = B.shape[1], C.shape[0]
-        object.__setattr__(self, "A", _readonly(check_matrix("A", A, (n, n))))
-        object.__setattr__(self, "B", _readonly(check_matrix("B", B, (n, m))))
-        object.__setattr__(self, "C", _readonly(check_matrix("C", C, (p, n))))
-        object.__setattr__(self, "D", _readonly(check_matrix("D", self.D, (p, m))))
+        B = check_matrix("B", self.B, (n, None))
+        C = check_matrix("C", self.C, (None, n))
+        D = check_matrix("D", self.D, (C.shape[0], B.shape[1]))
+        for name, M in (("A", A), ("B", B), ("C", C), ("D", D)):
+            object.__setattr__(self, name, read_only(M))
 
     @property
     def n(self) -> int:
@@ -123,6 +86,24 @@ class Plant:
         return {k: getattr(self, k).tolist() for k in ("A", "B", "C", "D")}
 
 
+def check_plant(plant: Any) -> Plant:
+    """``plant`` itself, or TypeError naming what came instead of a :class:`Plant`."""
+    if not isinstance(plant, Plant):
+        raise TypeError(f"plant: expected a gcs.control.model.Plant, got {type(plant).__name__}")
+    return plant
+
+
+def fault_input_matrix(plant: Plant) -> np.ndarray:
+    """``B_a = B D_a`` with ``D_a = diag(paper.INPUT_BOUNDS)``: the normalized additive fault
+    ``omega_a = D_a^-1 (u_applied - u_cmd)`` (eq. 8) enters the plant through B_a."""
+    bounds = paper.INPUT_BOUNDS
+    if plant.m != len(bounds):
+        raise DimensionError(
+            f"plant: the paper's input bounds have {len(bounds)} entries, the plant has m = {plant.m} inputs"
+        )
+    return plant.B @ np.diag(bounds)
+
+
 def paper_plant() -> Plant:
     """The linearized model (38) used in the paper's simulations."""
     A = [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 3.1416], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0101, 0.0]]
@@ -135,10 +116,10 @@ def paper_plant() -> Plant:
 class OperatingPoint:
     """Trim point (x0, u0) of eq. (3). Defaults are the paper's: V = 10*pi m/s, P = 10 N, psi_V = 0."""
 
-    mass_kg: float = 10.0
-    speed_mps: float = 10.0 * math.pi
+    mass_kg: float = paper.MASS_KG
+    speed_mps: float = paper.SPEED_MPS
     psi_v_rad: float = 0.0
-    thrust_n: float = 10.0
+    thrust_n: float = paper.THRUST_N
     beta_rad: float = 0.0
     side_force_n: float = 0.0
 

@@ -34,21 +34,13 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from gcs.control.checks import check_matrix, check_square
+
 F64 = NDArray[np.float64]
 
 #: Default gain of the distributed observer: error decay rate c * lambda_min(H); 0.24 1/s on the
 #: paper's line graph (time constant about 4 s), 2 1/s on the full graph.
 DEFAULT_DO_GAIN = 2.0
-
-
-def _mat(a: ArrayLike, name: str, shape: tuple[int | None, int | None]) -> F64:
-    arr = np.asarray(a, dtype=float)
-    if arr.ndim != 2 or any(s is not None and s != d for s, d in zip(shape, arr.shape, strict=True)):
-        want = "x".join("?" if s is None else str(s) for s in shape)
-        raise ValueError(f"{name} must be a {want} matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} has non-finite entries")
-    return arr
 
 
 def zoh(a: ArrayLike, b: ArrayLike, dt: float) -> tuple[F64, F64]:
@@ -111,13 +103,13 @@ class DiscreteObserver:
     def from_matrices(
         a: ArrayLike, b: ArrayLike, c: ArrayLike, gain: ArrayLike, dt: float, d: ArrayLike | None = None
     ) -> DiscreteObserver:
-        a_ = _mat(a, "A", (None, None))
+        a_ = check_square("A", a)
         n = a_.shape[0]
-        b_ = _mat(b, "B", (n, None))
-        c_ = _mat(c, "C", (None, n))
+        b_ = check_matrix("B", b, (n, None))
+        c_ = check_matrix("C", c, (None, n))
         p, m = c_.shape[0], b_.shape[1]
-        l_ = _mat(gain, "L", (n, p))
-        d_ = np.zeros((p, m)) if d is None else _mat(d, "D", (p, m))
+        l_ = check_matrix("L", gain, (n, p))
+        d_ = np.zeros((p, m)) if d is None else check_matrix("D", d, (p, m))
         ad, bw = zoh(a_, np.hstack([b_, l_]), dt)
         bd, ld = bw[:, :m].copy(), bw[:, m:].copy()
         f = ad - ld @ c_
@@ -133,10 +125,6 @@ class DiscreteObserver:
     def from_plant(plant: Any, gain: ArrayLike, dt: float) -> DiscreteObserver:
         """From an object with ``A, B, C, D`` attributes (``gcs.control.model.Plant``)."""
         return DiscreteObserver.from_matrices(plant.A, plant.B, plant.C, gain, dt, plant.D)
-
-    @property
-    def n_states(self) -> int:
-        return int(self.Ad.shape[0])
 
     def step(self, xhat: ArrayLike, u: ArrayLike, y: ArrayLike) -> F64:
         """One step for ``xhat[..., n]``, input ``u[..., m]`` and measurement ``y[..., p]``."""
@@ -197,7 +185,7 @@ class DiscreteDistributedObserver:
     def build(
         a1: ArrayLike, h: ArrayLike, c: float = DEFAULT_DO_GAIN, dt: float = 0.01
     ) -> DiscreteDistributedObserver:
-        a1_ = _mat(a1, "A1", (None, None))
+        a1_ = check_square("A1", a1)
         if not dt > 0:
             raise ValueError(f"dt must be > 0, got {dt}")
         return DiscreteDistributedObserver(
@@ -212,7 +200,3 @@ class DiscreteDistributedObserver:
         evn = (self.EH @ ev) @ self.EA.T
         return np.asarray(evn + v0n[..., None, :]), np.asarray(v0n)
 
-
-def exosystem_step(a1: ArrayLike, v0: ArrayLike, dt: float) -> F64:
-    """Exact exosystem step ``v0(t + dt) = e^{A1 dt} v0(t)``."""
-    return np.asarray(np.asarray(v0, float) @ scipy.linalg.expm(np.asarray(a1, float) * dt).T)

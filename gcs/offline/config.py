@@ -45,6 +45,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from gcs.control import paper
+
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
@@ -98,7 +100,7 @@ class ControlConfig(_Frozen):
     )
     radius_m: float = Field(default=200.0, gt=0.0, le=1e5, description="leader circle radius [m]")
     lambda_interval: tuple[Finite, Finite] = Field(
-        default=(0.1, 5.5),
+        default=paper.LAMBDA_INTERVAL,
         description="eigenvalue interval of H certified by the FRFTC LMI [-] (synthesis default; holds the "
         "spectra of the paper's line, 0.1206..3.53, and full, 1..5, graphs with margins)",
     )
@@ -185,10 +187,10 @@ class FaultConfig(_Frozen):
         default=20.0, gt=0.0, description="scenario 2: T of sin^2(pi t / T) [s]"
     )
     saturation_lo: tuple[Finite, Finite] = Field(
-        default=(-45.0, -1.0), description="scenario 3 lower bounds [N, rad]"
+        default=paper.SATURATION_LO, description="scenario 3 lower bounds [N, rad]"
     )
     saturation_hi: tuple[Finite, Finite] = Field(
-        default=(45.0, 1.0), description="scenario 3 upper bounds [N, rad]"
+        default=paper.SATURATION_HI, description="scenario 3 upper bounds [N, rad]"
     )
     topology_event_s: float = Field(
         default=10.0, ge=0.0, description="scenarios 5-7: time of the graph event [s]"

@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -129,40 +128,45 @@ def formation_vectors(cfg: ScenarioConfig) -> F64:
     return np.array([[s * i, s * i, 0.0, 0.0] for i in range(1, n + 1)])
 
 
-def _key(a: Any) -> tuple[tuple[float, ...], ...] | None:
-    return None if a is None else tuple(tuple(float(x) for x in r) for r in a)
-
-
-@lru_cache(maxsize=32)
 def _observer_gain(poles: tuple[float, ...] | None) -> F64:
-    from gcs.control import model, synthesis
+    from gcs.control.design_cache import cached_observer_design
+    from gcs.control.model import paper_plant
 
-    return np.asarray(synthesis.observer_gain(model.paper_plant(), poles).L, dtype=float)
+    return cached_observer_design(paper_plant(), poles).L
 
 
-@lru_cache(maxsize=32)
-def _frftc_gain(
-    l_key: tuple[tuple[float, ...], ...], interval: tuple[float, float]
-) -> tuple[F64, dict[str, Any]]:
-    from gcs.control import model, synthesis
+def _frftc_gain(gain_l: F64, interval: tuple[float, float]) -> tuple[F64, dict[str, Any]]:
+    from gcs.control.design_cache import cached_frftc_design
+    from gcs.control.designs import DesignError
+    from gcs.control.model import paper_plant
 
-    design = synthesis.synthesize_frftc(model.paper_plant(), np.asarray(l_key), lambda_interval=interval)
-    if not getattr(design, "ok", True):
-        raise RuntimeError(f"FRFTC synthesis failed: status {getattr(design, 'status', '?')}")
+    design = cached_frftc_design(paper_plant(), gain_l, interval)
+    if not design.ok:
+        raise DesignError(
+            f"FRFTC synthesis failed on lambda in [{interval[0]:g}, {interval[1]:g}]: status "
+            f"{design.status!r}, ok {design.ok}; the gain cannot be simulated"
+        )
     info = {"gamma": float(design.gamma), "status": str(design.status), "lambda_interval": list(interval)}
-    return np.asarray(design.K, dtype=float), info
+    return design.K, info
 
 
-@lru_cache(maxsize=32)
 def _flqr_gain(eps_min: float) -> tuple[F64, dict[str, Any]]:
-    from gcs.control import model, synthesis
+    from gcs.control.design_cache import cached_flqr_design
+    from gcs.control.designs import DesignError
+    from gcs.control.model import paper_plant
 
-    design = synthesis.synthesize_flqr(model.paper_plant(), eps_min)
-    return np.asarray(design.K, dtype=float), {"eps_min": eps_min}
+    design = cached_flqr_design(paper_plant(), eps_min)
+    if not design.ok:  # e.g. a failed Riccati solve: NaN gains must never be simulated
+        raise DesignError(
+            f"FLQR design failed for eps_min = {eps_min:g}: status {design.status!r}; "
+            "the gain cannot be simulated"
+        )
+    return design.K, {"eps_min": eps_min}
 
 
 def design_gains(cfg: ScenarioConfig, method: Method, schedule: Schedule) -> tuple[F64, F64, dict[str, Any]]:
-    """``(K, L, info)`` for one run; explicit config gains override synthesis."""
+    """``(K, L, info)`` for one run; explicit config gains override synthesis. Synthesized gains
+    come from the design cache (read-only arrays); a failed design raises DesignError."""
     ctl = cfg.control
     if ctl.L is not None:
         gain_l = np.asarray(ctl.L, dtype=float)
@@ -174,10 +178,11 @@ def design_gains(cfg: ScenarioConfig, method: Method, schedule: Schedule) -> tup
         info["K_source"] = "config"
         return np.asarray(ctl.K, dtype=float), gain_l, info
     if method == Method.FRFTC:
-        k, extra = _frftc_gain(_key(gain_l) or (), tuple(ctl.lambda_interval))  # type: ignore[arg-type]
         lo, hi = ctl.lambda_interval
-        extra = dict(extra, covers=bool(eigs.min() >= lo - 1e-9 and eigs.max() <= hi + 1e-9))
+        k, extra = _frftc_gain(gain_l, (lo, hi))
+        extra["covers"] = bool(eigs.min() >= lo - 1e-9 and eigs.max() <= hi + 1e-9)
     else:
+        # rounded so that scenarios on the same graphs share one cached design
         k, extra = _flqr_gain(round(float(eigs.min()), 12))
     info.update(extra, K_source=method.value)
     return k, gain_l, info
@@ -207,14 +212,15 @@ class RunSetup:
 
 
 def prepare_run(cfg: ScenarioConfig, method: Method) -> RunSetup:
-    from gcs.control import model, synthesis
+    from gcs.control import model
+    from gcs.control.regulator import leader_reference
 
     plant = model.paper_plant()
     sched = scenario_schedule(cfg)
     h = formation_vectors(cfg)
     check_formation(plant, h)
     k, gain_l, info = design_gains(cfg, method, sched)
-    ref = synthesis.leader_reference(plant, cfg.control.omega_rad_s)
+    ref = leader_reference(plant, cfg.control.omega_rad_s)
     a1 = np.asarray(model.exosystem(cfg.control.omega_rad_s), dtype=float)
     return RunSetup(
         cfg, method, sched, k, gain_l, np.asarray(ref.X, float), np.asarray(ref.U, float), a1, h, info
