@@ -10,6 +10,7 @@ Pure numpy.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -62,13 +63,7 @@ class SolverStats:
     iterations: int | None
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "solver": self.solver,
-            "status": self.status,
-            "solve_time_s": self.solve_time_s,
-            "setup_time_s": self.setup_time_s,
-            "iterations": self.iterations,
-        }
+        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)

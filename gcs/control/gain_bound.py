@@ -7,6 +7,7 @@ more; the LMI needs a regularization, reported with every design. Two kinds: a p
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -68,13 +69,7 @@ class GainBound:
         return f"||K||_2 <= {self.norm_max:g} (||W||_2 <= {self.norm_max:g}, Y >= I)"
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "kind": self.kind,
-            "center": self.center,
-            "radius": self.radius,
-            "norm_max": self.norm_max,
-            "description": self.description(),
-        }
+        return {**dataclasses.asdict(self), "description": self.description()}
 
 
 # Default: disk with real-axis span [-24, -0.1] 1/s (center 12.05, radius 11.95).
