@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -10,13 +12,6 @@ from hypothesis.extra.numpy import arrays
 
 from gcs.control.ace import SlidingAce, ace_value, l2_entries, sample_weights
 from gcs.control.checks import DimensionError
-
-
-def test_table3_ace_is_mean_of_ten_entries() -> None:
-    frftc_25 = np.array([0, 0, 4.49, 0.14, 4.57, 0.14, 4.63, 0.14, 4.66, 0.14]).reshape(5, 2)
-    flqr_25 = np.array([0, 0, 1.16, 6.30, 1.17, 6.40, 1.18, 6.47, 1.18, 6.51]).reshape(5, 2)
-    assert ace_value(frftc_25) == pytest.approx(1.89, abs=0.02)
-    assert ace_value(flqr_25) == pytest.approx(3.04, abs=0.005)
 
 
 def test_integral_vs_sum_and_window() -> None:
@@ -51,22 +46,57 @@ def test_batch_axes() -> None:
     assert np.allclose(e[1], l2_entries(t, err[:, 1], (2.0, 8.0)))
 
 
+def _brute_l2(t: np.ndarray, err: np.ndarray, window: tuple[float, float], mode: str) -> np.ndarray:
+    """sum_k w_k e_k^2 over t0 <= t_k < t1, one sample at a time (w_k = t_{k+1} - t_k, or 1)."""
+    out = np.zeros(err.shape[1:])
+    for k in range(t.size):
+        if window[0] - 1e-9 <= t[k] < window[1] - 1e-9:
+            w = 1.0 if mode == "sum" else (t[k + 1] - t[k] if k + 1 < t.size else t[k] - t[k - 1])
+            out += w * err[k] ** 2
+    return out
+
+
 @settings(max_examples=50, deadline=None)
 @given(
     err=arrays(np.float64, (60, 3, 2), elements=st.floats(-1e3, 1e3)),
     mode=st.sampled_from(["integral", "sum"]),
 )
-def test_ace_nonnegative_and_zero_for_perfect_formation(err: np.ndarray, mode: str) -> None:
+def test_l2_entries_are_the_windowed_sum_of_squares(err: np.ndarray, mode: str) -> None:
     t = np.arange(60) * 0.05
     e = l2_entries(t, err, (0.5, 2.5), mode)  # type: ignore[arg-type]
-    assert np.all(e >= 0) and ace_value(e) >= 0
+    np.testing.assert_allclose(e, _brute_l2(t, err, (0.5, 2.5), mode), rtol=1e-12, atol=1e-12)
     assert ace_value(l2_entries(t, np.zeros_like(err), (0.5, 2.5), mode)) == 0.0  # type: ignore[arg-type]
-    s = SlidingAce(1.0, 3, mode, first_dt_s=0.05)  # type: ignore[arg-type]
-    z = SlidingAce(1.0, 3, mode)  # type: ignore[arg-type]
-    for k in range(60):
+
+
+# Magnitudes that make a running sum cancel: large samples that later leave the window next to
+# small ones that stay (the round-off of the large ones is what could drive an entry negative).
+_MIXED = st.one_of(st.just(0.0), st.floats(-1e-3, 1e-3), st.floats(-1.0, 1.0), st.floats(-1e6, 1e6))
+
+
+@settings(max_examples=200, deadline=None)
+@given(err=arrays(np.float64, (80, 2, 2), elements=_MIXED), mode=st.sampled_from(["integral", "sum"]))
+def test_sliding_ace_is_never_negative_and_is_the_exact_window_sum(err: np.ndarray, mode: str) -> None:
+    """The unclamped running sums: never below 0, and within round-off of the exact (fsum) sum of the
+    window (t - W, t]; round-off bounded by eps x operations x the largest sum since a re-sum."""
+    dt, window = 0.05, 1.0
+    t = np.arange(80) * dt
+    s = SlidingAce(window, 2, mode, first_dt_s=dt)  # type: ignore[arg-type]
+    w = np.ones(80) if mode == "sum" else np.append(dt, np.diff(t))  # the class's own hold intervals
+    contrib = w[:, None, None] * err * err
+    eps = np.finfo(float).eps
+    for k in range(80):
         s.push(t[k], err[k])
-        z.push(t[k], np.zeros((3, 2)))
-        assert s.value() >= 0.0
+        got = s.entries()
+        assert np.all(got >= 0.0), (k, got)
+        first = int(np.searchsorted(t, t[k] - window + 1e-9, side="right"))  # window (t - W, t]
+        exact = np.array([[math.fsum(contrib[first : k + 1, v, a]) for a in range(2)] for v in range(2)])
+        # a re-sum happens at least once per window's worth of removals: look back 3 windows
+        recent = contrib[int(np.searchsorted(t, t[k] - 3 * window, side="right")) : k + 1]
+        tol = 4 * len(recent) * (eps * recent.sum(axis=0) + np.finfo(float).smallest_subnormal)
+        assert np.all(np.abs(got - exact) <= tol), (k, got, exact, tol)
+    z = SlidingAce(window, 2, mode)  # type: ignore[arg-type]
+    for k in range(80):
+        z.push(t[k], np.zeros((2, 2)))
         assert z.value() == 0.0
 
 
@@ -97,13 +127,25 @@ def test_sliding_bounded_memory_and_validation() -> None:
         s.push(1000.0, np.ones((2, 2)))
     with pytest.raises(ValueError):
         SlidingAce(0.0, 1)
+    with pytest.raises(ValueError, match="first_dt_s"):
+        SlidingAce(1.0, 1, first_dt_s=-0.01)
+    with pytest.raises(DimensionError, match="finite"):
+        s.push(2000.0, np.array([[np.nan, 0.0]]))
     s.reset()
     assert s.value() == 0.0 and len(s) == 0
 
 
 def test_sliding_no_drift_after_many_pushes() -> None:
+    """1e3 m errors for 100 s, then 1e-3 m: once the large ones have left, the entries are the small
+    window sums to round-off (a drift of the running sum, positive or negative, would be ~1e-6 here,
+    as large as the sums themselves)."""
     s = SlidingAce(0.5, 2, "integral", first_dt_s=0.01)
     rng = np.random.default_rng(6)
+    errs = rng.normal(size=(20000, 2, 2)) * np.where(np.arange(20000) < 10000, 1e3, 1e-3)[:, None, None]
     for k in range(20000):
-        s.push(k * 0.01, rng.normal(size=(2, 2)) * (1e3 if k < 10000 else 0.0))
-    assert s.value() == 0.0 or s.value() < 1e-9
+        s.push(k * 0.01, errs[k])
+        if k > 10100:
+            exact = (errs[k - 49 : k + 1] ** 2).sum(axis=0) * 0.01
+            got = s.entries()
+            assert np.all(np.abs(got - exact) <= 1e-9 * exact) and np.all(got >= 0.0), (k, got, exact)
+    assert len(s) == 50

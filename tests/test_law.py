@@ -87,10 +87,17 @@ def test_law_zero_when_phi_zero_and_q_zero(top: topology.Topology, seed: int) ->
     u = law(top.H(), xhat, xhat0, h, np.zeros((n, 2)))
     assert u.shape == (n, 2)
     assert np.allclose(u, 0.0, atol=1e-9)
-    # a perturbed follower gets a nonzero input, its feedforward comes on top
-    xhat[0] += 1.0
-    u1 = law(top.H(), xhat, xhat0, h, np.ones((n, 2)))
-    assert not np.allclose(u1, 0.0)
+    # Perturb follower 1 by d: Phi = e_1 (x) d, so the feedback part (H (x) K) Phi is column 1 of H
+    # times K d: follower 1 gets H_11 K d (H_11 = degree + pinning >= 1), each neighbour -K d, the
+    # rest 0; the feedforward U vhat comes on top.
+    d = rng.normal(size=4)
+    xhat[0] += d
+    vhat = rng.normal(size=(n, 2))
+    u1 = law(top.H(), xhat, xhat0, h, vhat)
+    feedback = u1 - law.feedforward(h, vhat)
+    np.testing.assert_allclose(feedback, np.outer(top.H()[:, 0], K @ d), atol=1e-9)
+    assert np.linalg.norm(feedback[0]) > 0.5 * np.linalg.norm(K @ d)
+    np.testing.assert_allclose(law.feedforward(h, vhat), vhat @ U.T, atol=1e-12)  # A h = 0: q1 = 0
 
 
 @settings(max_examples=30, deadline=None)
@@ -121,8 +128,9 @@ def test_unpinned_followers_do_not_use_leader_estimate() -> None:
     xhat, vh = rng.normal(size=(4, 4)), rng.normal(size=(4, 2))
     u_a = law(top.H(), xhat, np.zeros(4), PAPER_H, vh)
     u_b = law(top.H(), xhat, np.full(4, 7.0), PAPER_H, vh)
-    assert np.allclose(u_a[1:], u_b[1:])
-    assert not np.allclose(u_a[0], u_b[0])
+    # xhat_0 enters only through the pinning: the change is -Delta_ii K (7 1), on follower 1 alone
+    np.testing.assert_allclose(u_b - u_a, np.outer(np.diag(top.pinning()), -K @ np.full(4, 7.0)), atol=1e-9)
+    assert np.linalg.norm(u_b[0] - u_a[0]) > 1.0
 
 
 def test_isolated_follower_gets_feedforward_only() -> None:
@@ -161,8 +169,9 @@ def test_leader_input_and_shapes() -> None:
     x_ref = np.zeros((4, 2))
     x_ref[0, 0] = x_ref[1, 1] = 1.0
     v = np.array([200.0, 0.0])
-    u0 = leader_input(K, x_ref, U, x_ref @ v, v)
-    assert np.allclose(u0, U @ v)
+    assert np.allclose(leader_input(K, x_ref, U, x_ref @ v, v), U @ v)  # on its reference: feedforward
+    d = np.array([1.5, -2.0, 0.3, 0.05])  # off its reference by d: the feedback K d comes on top
+    np.testing.assert_allclose(leader_input(K, x_ref, U, x_ref @ v + d, v) - U @ v, K @ d, atol=1e-12)
     with pytest.raises(DimensionError, match=r"K: expected shape \(2, 4\), got \(4, 2\)"):
         ConsensusLaw.build(PLANT, np.zeros((4, 2)), U)
     assert consensus_term(np.eye(2), K, np.zeros((2, 4))).shape == (2, 2)
