@@ -58,7 +58,10 @@ def _run(table2: list[int], topo: str, n: int, followers: list[int], mu: tuple[f
     w = (b.u_app[:, 0, 1:] - b.u_cmd[:, 0, 1:]) / np.asarray(INPUT_BOUNDS)
     energy_w = float((w**2).sum() * dt)
     assert np.abs(b.err[:, 0, 0]).max() < 1e-3  # the leader is on its reference: e = Phi exactly
-    return float(np.sqrt((e**2).sum() * dt / energy_w)) if energy_w > 1e-9 else 0.0, b.runs[0]
+    # every drawn scenario excites the loop (mu >= 0.05, saturation of the 49 N feedforward): a
+    # zero-energy run would make the bound hold trivially
+    assert energy_w > 1e-6, energy_w
+    return float(np.sqrt((e**2).sum() * dt / energy_w)), b.runs[0]
 
 
 faults = st.fixed_dictionaries(
@@ -66,7 +69,7 @@ faults = st.fixed_dictionaries(
         "table2": st.sampled_from(FAULT_SETS),
         "n": st.integers(2, 4),
         "followers_mask": st.integers(1, 15),
-        "mu": st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)),
+        "mu": st.tuples(st.floats(0.05, 1.0), st.floats(0.05, 1.0)),
         "amp": st.floats(0.05, 1.0),
         "start_s": st.floats(0.0, 8.0),
     }

@@ -9,17 +9,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.control.checks import DimensionError, check_matrix
+from gcs.control import paper
+from gcs.control.checks import DimensionError, check_matrix, check_square
 from gcs.control.model import (
     AssumptionError,
     OperatingPoint,
     Plant,
     check_assumption1,
     exosystem,
+    fault_input_matrix,
     linearize,
     paper_plant,
 )
 from gcs.control.paper import INPUT_BOUNDS
+from gcs.offline.config import ControlConfig, FaultConfig
+from protocol import faults
 
 
 def test_paper_plant_numbers() -> None:
@@ -31,6 +35,22 @@ def test_paper_plant_numbers() -> None:
     np.testing.assert_array_equal(P.C, [[1, 0, 0, 0], [0, 1, 0, 0]])
     np.testing.assert_array_equal(P.D, np.zeros((2, 2)))
     np.testing.assert_array_equal(INPUT_BOUNDS, [45.0, 1.0])
+    # B_a = B D_a: the fault enters the speed channel scaled by 45 N and the heading one by 1 rad
+    np.testing.assert_array_equal(fault_input_matrix(P), [[0, 0], [0, 0], [4.5, 0], [0, 1]])
+    with pytest.raises(DimensionError, match="m = 1"):
+        fault_input_matrix(Plant(np.zeros((1, 1)), np.ones((1, 1)), np.ones((1, 1)), np.zeros((1, 1))))
+
+
+def test_paper_constants_have_one_source() -> None:
+    """The saturation range of the fault models (protocol, shared with the vehicles), the D_a of the
+    design and the scenario defaults are one definition; the trim point defaults come from it too."""
+    assert INPUT_BOUNDS is faults.PAPER_INPUT_BOUNDS
+    assert faults.Saturation() == faults.Saturation.symmetric(*INPUT_BOUNDS)
+    assert FaultConfig().saturation_hi == INPUT_BOUNDS
+    assert FaultConfig().saturation_lo == tuple(-b for b in INPUT_BOUNDS)
+    assert ControlConfig().lambda_interval == paper.LAMBDA_INTERVAL == (0.1, 5.5)
+    op = OperatingPoint()
+    assert (op.mass_kg, op.speed_mps, op.thrust_n) == (10.0, 10.0 * math.pi, 10.0)
 
 
 def test_plant_is_read_only() -> None:
@@ -71,6 +91,17 @@ def test_check_matrix_messages() -> None:
     assert isinstance(DimensionError("x"), ValueError) and isinstance(AssumptionError("x"), ValueError)
     out = check_matrix("M", [[1, 2]], (1, 2))
     assert out.dtype == float and out.shape == (1, 2)
+    src = np.ones((3, 2))
+    got = check_matrix("B", src, (3, None))  # a free dimension takes any size
+    assert got.shape == (3, 2) and got is not src
+    got[0, 0] = 5.0
+    assert src[0, 0] == 1.0  # a copy: checking never aliases the caller's array
+    with pytest.raises(DimensionError, match=r"B: expected shape \(4, 2\), got \(3, 2\)"):
+        check_matrix("B", src, (4, None))
+    with pytest.raises(DimensionError, match=r"v: expected shape \(\?, 2\), got \(2,\)"):
+        check_matrix("v", [1.0, 2.0], (None, 2))
+    with pytest.raises(DimensionError, match=r"A: expected a square matrix, got shape \(2, 3\)"):
+        check_square("A", np.zeros((2, 3)))
 
 
 def test_linearize_at_paper_point() -> None:

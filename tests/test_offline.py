@@ -6,8 +6,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+import scipy.linalg as sla
 
-from gcs.control import topology
+from gcs.control import model, topology
 from gcs.offline import simulator as sim
 from gcs.offline.config import (
     FIGURE_SCENARIOS,
@@ -47,10 +48,16 @@ def test_table3_has_twelve_rows_with_schema(table3: Any) -> None:
     assert {m for m, _ in rows} == {"FRFTC", "FLQR"}
     assert {s for _, s in rows} == {"2&5", "1&6", "2&6", "3&6", "1&3&6", "2&3&6"}
     keys = ["L_x", "L_z"] + [f"F{i}_{a}" for i in range(1, 5) for a in "xz"]
-    for r in rows.values():
+    b = batches[0]
+    dt = b.t[1] - b.t[0]
+    in_window = (b.t >= 20.0 - 1e-9) & (b.t < 40.0 - 1e-9)
+    for i, run in enumerate(b.runs):
+        r = rows[(run.method.value, run.scenario.name)]
         assert list(r["entries"]) == keys
-        assert all(v >= 0 for v in r["entries"].values())
-        assert r["ace"] == pytest.approx(np.mean(list(r["entries"].values())))
+        # each entry is int_20^40 e^2 dt of that UAV's axis, recomputed here from the error history
+        expect = (b.err[in_window, i] ** 2).sum(axis=0) * dt  # (V, 2)
+        np.testing.assert_allclose(list(r["entries"].values()), expect.ravel(), rtol=1e-9, atol=1e-12)
+        assert r["ace"] == pytest.approx(float(expect.mean()), rel=1e-9)
         # the leader is not faulted and starts on its reference: zero columns, as in the paper
         assert r["entries"]["L_x"] < 1e-3 and r["entries"]["L_z"] < 1e-3
 
@@ -147,7 +154,7 @@ def test_no_fault_formation_converges_and_leader_tracks() -> None:
     assert np.all(e < 1e-2)
     assert np.max(np.abs(b.err[:, 0, 0])) < 1e-3  # leader on its circle throughout
     r = b.row(0)
-    assert r["ace"] >= 0 and r["entries"]["L_x"] < 1e-6
+    assert r["ace"] < 1e-5 and r["entries"]["L_x"] < 1e-6  # converged: ~3e-7 m^2 s over [30, 40) s
 
 
 def test_integral_ace_is_dt_independent() -> None:
@@ -161,11 +168,35 @@ def test_integral_ace_is_dt_independent() -> None:
 
 
 def test_observer_input_option_changes_result() -> None:
+    """Constant fault mu = 0.1 on follower 1. Fed the applied input, the observers obey (14),
+    delta+ = (Ad - Ld C) delta: exact (zero) estimates under the fault. Fed the command, the faulted
+    follower's error obeys delta+ = (Ad - Ld C) delta + Bd (u_cmd - u_applied): the fault hides in its
+    estimate, the law steers on a biased state, and its own x/z entries grow ~50-fold."""
     c = _cfg(table2=[1], methods=["FRFTC"], sim={"observer_input": "commanded"})
     a = _cfg(table2=[1], methods=["FRFTC"], sim={"observer_input": "applied"})
     (b,) = sim.run_scenarios([c, a])
     assert len(b.runs) == 2
-    assert b.row(0)["ace"] != pytest.approx(b.row(1)["ace"])
+    dt = c.sim.dt_s
+    plant = model.paper_plant()
+    Ad = sla.expm(plant.A * dt)
+    aug = sla.expm(np.block([[plant.A, np.hstack([plant.B, b.runs[0].L])], [np.zeros((4, 8))]]) * dt)
+    Bd, Ld = aug[:4, 4:6], aug[:4, 6:]
+    F = Ad - Ld @ plant.C
+    delta = b.xhat[:, 0] - b.x[:, 0]  # commanded run, (T+1, V, 4)
+    pred = np.zeros_like(delta)
+    for k in range(b.u_cmd.shape[0]):
+        pred[k + 1] = pred[k] @ F.T + (b.u_cmd[k, 0] - b.u_app[k, 0]) @ Bd.T
+    np.testing.assert_allclose(delta, pred, atol=1e-9)
+    assert np.abs(delta[:, 1, 2]).max() > 0.2  # follower 1's speed estimate is off by > 0.2 m/s
+    assert np.abs(delta[:, [0, 2, 3, 4]]).max() < 1e-9  # the unfaulted vehicles' estimates are exact
+    assert np.abs(b.xhat[:, 1] - b.x[:, 1]).max() < 1e-9  # applied run: exact everywhere
+    cmd, app = b.row(0), b.row(1)
+    assert cmd["ace"] > 10.0 * app["ace"]
+    e_c, e_a = cmd["entries"], app["entries"]
+    for axis in "xz":
+        assert e_c[f"F1_{axis}"] > 20.0 * e_a[f"F1_{axis}"]
+        for i in (2, 3, 4):  # the others see follower 1 through the graph only: within 20 %
+            assert e_c[f"F{i}_{axis}"] == pytest.approx(e_a[f"F{i}_{axis}"], rel=0.2)
 
 
 def test_explicit_gains_override_synthesis() -> None:

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from protocol.faults import (
     NO_FAULT,
+    PAPER_INPUT_BOUNDS,
     ActuatorFault,
     FaultError,
     FaultKind,
@@ -44,7 +45,8 @@ def test_failure_zeroes_output_and_saturation_clips_first() -> None:
 
 def test_no_fault_is_identity() -> None:
     assert np.allclose(actuate(NO_FAULT, [12.0, 0.3], 100.0), [12.0, 0.3])
-    assert FaultKind(int(FaultKind.SINCOS)) is FaultKind.SINCOS
+    # the integers are the vehicles' SIM_FLT_TYPE values, a wire contract
+    assert {k.name: int(k) for k in FaultKind} == {"NONE": 0, "CONSTANT": 1, "SINCOS": 2, "FAILURE": 3}
 
 
 @pytest.mark.parametrize("rates", [(1.5, 0.0), (0.0, -0.1), (math.nan, 0.0)])
@@ -72,7 +74,9 @@ def test_faulty_saturated_actuator_stays_in_range_and_additive_bound(
     out = apply_actuator(u_cmd, [mu_p, mu_b], sat)
     assert np.all(out <= np.asarray(sat.hi) + 1e-12)
     assert np.all(out >= np.asarray(sat.lo) - 1e-12)
-    # Inside the range, the additive fault of eq. (8) has |omega_a| <= mu * |u| / bound <= 1.
-    if abs(p) <= 45.0 and abs(b) <= 1.0:
-        w = additive_fault(u_cmd, out, [45.0, 1.0])
+    # Inside the range, the additive fault of eq. (8) is omega_a = -mu u / bound, so |omega_a| <= 1.
+    bounds = np.asarray(PAPER_INPUT_BOUNDS)
+    if np.all(np.abs(u_cmd) <= bounds):
+        w = additive_fault(u_cmd, out, bounds)
+        np.testing.assert_allclose(w, -np.array([mu_p, mu_b]) * u_cmd / bounds, atol=1e-12)
         assert np.all(np.abs(w) <= 1.0 + 1e-12)

@@ -20,7 +20,7 @@ from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
 from gcs.control.hinf import hinf_norm
 from gcs.control.luenberger import observer_gain
 from gcs.control.model import AssumptionError, Plant, exosystem, paper_plant
-from gcs.control.paper import INPUT_BOUNDS
+from gcs.control.paper import INPUT_BOUNDS, LAMBDA_INTERVAL
 from gcs.control.paper_lmi import diagnose_paper_lmi
 from gcs.control.regulator import leader_reference, regulator_equations, regulator_for_eigenvalue
 from gcs.control.topology import full, line
@@ -77,7 +77,7 @@ def _hinf_hamiltonian(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
 # --- repaired FRFTC LMI ----------------------------------------------------------------------------
 def test_default_design_is_optimal_and_certified(design: FrftcDesign) -> None:
     assert design.status == "optimal" and design.ok
-    assert design.lambda_interval == (0.1, 5.5)
+    assert design.lambda_interval == LAMBDA_INTERVAL == (0.1, 5.5)
     assert design.gain_bound == DEFAULT_GAIN_BOUND and design.gain_bound.kind == "disk"
     assert design.K.shape == (2, 4) and np.all(np.isfinite(design.K))
     assert design.stats.solver == "CLARABEL" and design.stats.solve_time_s > 0
@@ -223,12 +223,18 @@ def test_paper_lmi_is_infeasible_with_reason() -> None:
 
 @settings(max_examples=25, deadline=None)
 @given(st.lists(st.floats(-50, 50), min_size=8, max_size=8))
-def test_xi2_never_negative_definite_for_any_L(entries: list[float]) -> None:
+def test_paper_lmi_infeasible_for_any_L(entries: list[float]) -> None:
+    """Whatever L: diagnose_paper_lmi reports the (v, psi_V) block of A - LC as A's own, an Xi2 with a
+    non-negative eigenvalue (interlacing with that block's symmetric part, eigenvalues +-0.0101), and
+    no solution of (25)."""
     L = np.array(entries).reshape(4, 2)
+    diag = diagnose_paper_lmi(PLANT, L, [0.12, 3.5])
+    assert diag.unmeasured_block == ((0.0, 0.0), (0.0101, 0.0))
     ALC = PLANT.A - L @ PLANT.C
-    np.testing.assert_array_equal(ALC[2:, 2:], PLANT.A[2:, 2:])
-    # Interlacing: the (v, psi_V) principal block of Xi2 has eigenvalues +-0.0101.
-    assert np.linalg.eigvalsh(ALC + ALC.T)[-1] >= 0.0101 - 1e-12
+    np.testing.assert_allclose(diag.xi2_eigs, np.linalg.eigvalsh(ALC + ALC.T), rtol=1e-12, atol=1e-12)
+    assert diag.xi2_eigs[-1] >= 0.0101 - 1e-12
+    assert not diag.feasible and diag.status != "optimal"
+    assert "cannot be negative definite" in diag.reason and "whatever L is" in diag.reason
 
 
 def test_paper_lmi_feasible_when_everything_is_measured() -> None:

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gcs.control.paper import LAMBDA_INTERVAL
 from gcs.control.topology import Topology, TopologyError, custom, full, line, preset
 
 
@@ -92,7 +93,7 @@ def test_default_interval_covers_presets_and_removals() -> None:
         for tt in [t] + [t.without(i) for i in range(1, 5)]:
             if tt.is_valid():
                 ev = tt.eigenvalues()
-                assert ev[0] >= 0.1 and ev[-1] <= 5.5, (tt.name, ev)
+                assert LAMBDA_INTERVAL[0] <= ev[0] and ev[-1] <= LAMBDA_INTERVAL[1], (tt.name, ev)
 
 
 def test_dict_roundtrip() -> None:
