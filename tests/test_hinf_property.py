@@ -23,9 +23,9 @@ from hypothesis import strategies as st
 from gcs.control import model, topology
 from gcs.control.design_cache import default_design
 from gcs.control.hinf import hinf_norm
-from gcs.control.paper import INPUT_BOUNDS
 from gcs.offline import simulator as sim
 from gcs.offline.config import ScenarioConfig
+from protocol.faults import PAPER_INPUT_BOUNDS
 
 SAMPLING_SLACK = 1.02
 FAULT_SETS = ([1], [2], [3], [4], [1, 3], [2, 3])
@@ -55,7 +55,7 @@ def _run(table2: list[int], topo: str, n: int, followers: list[int], mu: tuple[f
     (b,) = sim.run_scenarios([cfg])
     dt = cfg.sim.dt_s
     e = b.err[:-1, 0, 1:]  # followers' x/z errors, aligned with the held inputs
-    w = (b.u_app[:, 0, 1:] - b.u_cmd[:, 0, 1:]) / np.asarray(INPUT_BOUNDS)
+    w = (b.u_app[:, 0, 1:] - b.u_cmd[:, 0, 1:]) / np.asarray(PAPER_INPUT_BOUNDS)
     energy_w = float((w**2).sum() * dt)
     assert np.abs(b.err[:, 0, 0]).max() < 1e-3  # the leader is on its reference: e = Phi exactly
     # every drawn scenario excites the loop (mu >= 0.05, saturation of the 49 N feedforward): a

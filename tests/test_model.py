@@ -21,9 +21,9 @@ from gcs.control.model import (
     linearize,
     paper_plant,
 )
-from gcs.control.paper import INPUT_BOUNDS
 from gcs.offline.config import ControlConfig, FaultConfig
 from protocol import faults
+from protocol.faults import PAPER_INPUT_BOUNDS as INPUT_BOUNDS
 
 
 def test_paper_plant_numbers() -> None:
@@ -44,7 +44,6 @@ def test_paper_plant_numbers() -> None:
 def test_paper_constants_have_one_source() -> None:
     """The saturation range of the fault models (protocol, shared with the vehicles), the D_a of the
     design and the scenario defaults are one definition; the trim point defaults come from it too."""
-    assert INPUT_BOUNDS is faults.PAPER_INPUT_BOUNDS
     assert faults.Saturation() == faults.Saturation.symmetric(*INPUT_BOUNDS)
     assert FaultConfig().saturation_hi == INPUT_BOUNDS
     assert FaultConfig().saturation_lo == tuple(-b for b in INPUT_BOUNDS)

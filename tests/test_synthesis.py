@@ -20,10 +20,11 @@ from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
 from gcs.control.hinf import hinf_norm
 from gcs.control.luenberger import observer_gain
 from gcs.control.model import AssumptionError, Plant, exosystem, paper_plant
-from gcs.control.paper import INPUT_BOUNDS, LAMBDA_INTERVAL
+from gcs.control.paper import LAMBDA_INTERVAL
 from gcs.control.paper_lmi import diagnose_paper_lmi
 from gcs.control.regulator import leader_reference, regulator_equations, regulator_for_eigenvalue
 from gcs.control.topology import full, line
+from protocol.faults import PAPER_INPUT_BOUNDS as INPUT_BOUNDS
 
 PLANT = paper_plant()
 BA = PLANT.B @ np.diag(INPUT_BOUNDS)  # rebuilt here, independent of model.fault_input_matrix

@@ -15,6 +15,7 @@ import numpy as np
 
 from gcs.control import paper
 from gcs.control.checks import DimensionError, check_matrix, check_square, read_only
+from protocol.faults import PAPER_INPUT_BOUNDS
 
 __all__ = [
     "AssumptionError",
@@ -94,9 +95,9 @@ def check_plant(plant: Any) -> Plant:
 
 
 def fault_input_matrix(plant: Plant) -> np.ndarray:
-    """``B_a = B D_a`` with ``D_a = diag(paper.INPUT_BOUNDS)``: the normalized additive fault
+    """``B_a = B D_a`` with ``D_a = diag(PAPER_INPUT_BOUNDS)`` (45 N, 1 rad): the normalized additive fault
     ``omega_a = D_a^-1 (u_applied - u_cmd)`` (eq. 8) enters the plant through B_a."""
-    bounds = paper.INPUT_BOUNDS
+    bounds = PAPER_INPUT_BOUNDS
     if plant.m != len(bounds):
         raise DimensionError(
             f"plant: the paper's input bounds have {len(bounds)} entries, the plant has m = {plant.m} inputs"

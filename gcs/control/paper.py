@@ -1,38 +1,22 @@
 """The paper's numbers that the ground station uses, defined once.
 
-* Input bounds (Table 2, scenario 3): ``|P| <= 45 N``, ``|beta_B| <= 1 rad``. They are the actuator
-  saturation range and the diagonal of ``D_a`` (the fault input ``B_a = B D_a``) in the H-infinity
-  design. Their one definition is :data:`protocol.faults.PAPER_INPUT_BOUNDS`, because the vehicles'
-  actuators (``vehicle_sim``, which never imports ``gcs``) clip to the same range; this module
-  re-exports it for the control side.
 * The trim point of eq. (3): mass 10 kg, speed ``10 pi`` m/s, thrust 10 N.
 * The eigenvalue interval of H that the FRFTC gain is certified on, ``[0.1, 5.5]``: it holds the
   spectra of the paper's line (0.1206 .. 3.53) and full (1, 5) graphs, also with a follower removed.
 
-Pure: standard library (and ``protocol.faults``).
+The input bounds of Table 2 (``|P| <= 45 N``, ``|beta_B| <= 1 rad``: the saturation range and the
+diagonal of ``D_a`` in ``B_a = B D_a``) are defined once in :mod:`protocol.faults`
+(``PAPER_INPUT_BOUNDS``, ``PAPER_SATURATION_LO/HI``), not here: the vehicles' actuators, which never
+import ``gcs``, clip to the same range. Model (38)'s matrices are in :func:`model.paper_plant`.
+
+Pure standard library (cheap to import, e.g. for command-line defaults).
 """
 
 from __future__ import annotations
 
 import math
 
-from protocol.faults import PAPER_INPUT_BOUNDS, PAPER_SATURATION_HI, PAPER_SATURATION_LO
-
-__all__ = [
-    "INPUT_BOUNDS",
-    "LAMBDA_INTERVAL",
-    "MASS_KG",
-    "SATURATION_HI",
-    "SATURATION_LO",
-    "SPEED_MPS",
-    "THRUST_N",
-]
-
-#: Diagonal of D_a: (45 N, 1 rad).
-INPUT_BOUNDS: tuple[float, float] = PAPER_INPUT_BOUNDS
-#: Saturation range of scenario 3: P in [-45, 45] N, beta_B in [-1, 1] rad.
-SATURATION_LO: tuple[float, float] = PAPER_SATURATION_LO
-SATURATION_HI: tuple[float, float] = PAPER_SATURATION_HI
+__all__ = ["LAMBDA_INTERVAL", "MASS_KG", "SPEED_MPS", "THRUST_N"]
 
 #: Trim point of eq. (3): m = 10 kg, V = 10 pi m/s (31.4), P = 10 N.
 MASS_KG = 10.0

@@ -46,6 +46,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from gcs.control import paper
+from protocol.faults import PAPER_SATURATION_HI, PAPER_SATURATION_LO
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
@@ -187,10 +188,10 @@ class FaultConfig(_Frozen):
         default=20.0, gt=0.0, description="scenario 2: T of sin^2(pi t / T) [s]"
     )
     saturation_lo: tuple[Finite, Finite] = Field(
-        default=paper.SATURATION_LO, description="scenario 3 lower bounds [N, rad]"
+        default=PAPER_SATURATION_LO, description="scenario 3 lower bounds [N, rad]"
     )
     saturation_hi: tuple[Finite, Finite] = Field(
-        default=paper.SATURATION_HI, description="scenario 3 upper bounds [N, rad]"
+        default=PAPER_SATURATION_HI, description="scenario 3 upper bounds [N, rad]"
     )
     topology_event_s: float = Field(
         default=10.0, ge=0.0, description="scenarios 5-7: time of the graph event [s]"
