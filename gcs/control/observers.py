@@ -87,7 +87,8 @@ class DiscreteObserver:
     ``[Bd, Ld] = int_0^dt e^{A s} ds [B, L]``. For a plant discretized with the same hold the
     estimation error obeys ``delta+ = (Ad - Ld C) delta`` exactly: no lag bias on a moving target
     (holding ``y`` alone inside ``e^{(A - LC) dt}`` would lag a 31 m/s vehicle by ~dt/2).
-    ``from_plant`` checks that ``Ad - Ld C`` is Schur stable (``dt`` small against ``A - LC``).
+    ``from_matrices`` (and ``from_plant``) check the shapes and that ``Ad - Ld C`` is Schur stable (``dt``
+    small against ``A - LC``).
     """
 
     Ad: F64
