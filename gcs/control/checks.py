@@ -12,7 +12,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DimensionError", "check_lambda_interval", "check_matrix", "check_square", "read_only"]
+__all__ = [
+    "DimensionError",
+    "check_lambda_interval",
+    "check_matrix",
+    "check_square",
+    "check_state_space",
+    "read_only",
+]
 
 
 class DimensionError(ValueError):
@@ -51,6 +58,19 @@ def check_square(name: str, M: Any) -> np.ndarray:
     if arr.shape[0] != arr.shape[1]:
         raise DimensionError(f"{name}: expected a square matrix, got shape {arr.shape}")
     return arr
+
+
+def check_state_space(
+    A: Any, B: Any, C: Any, D: Any = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, C, D)`` of ``x' = A x + B u``, ``y = C x + D u`` checked against each other: A square
+    (n x n), B (n x m), C (p x n), D (p x m; zeros when None)."""
+    A_ = check_square("A", A)
+    n = A_.shape[0]
+    B_ = check_matrix("B", B, (n, None))
+    C_ = check_matrix("C", C, (None, n))
+    shape_d = (C_.shape[0], B_.shape[1])
+    return A_, B_, C_, np.zeros(shape_d) if D is None else check_matrix("D", D, shape_d)
 
 
 def check_lambda_interval(lambda_interval: Any) -> tuple[float, float]:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from gcs.control.checks import check_matrix, check_square
+from gcs.control.checks import check_state_space
 
 __all__ = ["HINF_RTOL", "hinf_norm"]
 
@@ -36,12 +36,8 @@ def hinf_norm(A: Any, B: Any, C: Any, D: Any = None, n_freq: int = 400) -> float
     parts (resonances), then refines the best grid point with a bounded scalar search. Returns inf
     when A is not Hurwitz (max Re eig >= -1e-12).
     """
-    A = check_square("A", A)
+    A, B, C, D = check_state_space(A, B, C, D)
     n = A.shape[0]
-    B = check_matrix("B", B, (n, None))
-    C = check_matrix("C", C, (None, n))
-    p, m = C.shape[0], B.shape[1]
-    D = np.zeros((p, m)) if D is None else check_matrix("D", D, (p, m))
     if n_freq < 10:
         raise ValueError(f"n_freq must be >= 10, got {n_freq}")
     if n == 0:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from gcs.control import paper
-from gcs.control.checks import DimensionError, check_matrix, check_square, read_only
+from gcs.control.checks import DimensionError, check_state_space, read_only
 from protocol.faults import PAPER_INPUT_BOUNDS
 
 __all__ = [
@@ -49,12 +49,7 @@ class Plant:
     D: np.ndarray
 
     def __post_init__(self) -> None:
-        A = check_square("A", self.A)
-        n = A.shape[0]
-        B = check_matrix("B", self.B, (n, None))
-        C = check_matrix("C", self.C, (None, n))
-        D = check_matrix("D", self.D, (C.shape[0], B.shape[1]))
-        for name, M in (("A", A), ("B", B), ("C", C), ("D", D)):
+        for name, M in zip("ABCD", check_state_space(self.A, self.B, self.C, self.D), strict=True):
             object.__setattr__(self, name, read_only(M))
 
     @property

@@ -34,7 +34,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from gcs.control.checks import check_matrix, check_square
+from gcs.control.checks import check_matrix, check_square, check_state_space
 
 F64 = NDArray[np.float64]
 
@@ -104,13 +104,9 @@ class DiscreteObserver:
     def from_matrices(
         a: ArrayLike, b: ArrayLike, c: ArrayLike, gain: ArrayLike, dt: float, d: ArrayLike | None = None
     ) -> DiscreteObserver:
-        a_ = check_square("A", a)
-        n = a_.shape[0]
-        b_ = check_matrix("B", b, (n, None))
-        c_ = check_matrix("C", c, (None, n))
-        p, m = c_.shape[0], b_.shape[1]
+        a_, b_, c_, d_ = check_state_space(a, b, c, d)
+        (n, m), p = b_.shape, c_.shape[0]
         l_ = check_matrix("L", gain, (n, p))
-        d_ = np.zeros((p, m)) if d is None else check_matrix("D", d, (p, m))
         ad, bw = zoh(a_, np.hstack([b_, l_]), dt)
         bd, ld = bw[:, :m].copy(), bw[:, m:].copy()
         f = ad - ld @ c_
