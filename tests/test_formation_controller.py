@@ -15,9 +15,12 @@ import numpy as np
 import pytest
 
 from gcs.control import ace as ace_mod
-from gcs.control import model, synthesis
+from gcs.control import model
+from gcs.control.checks import DimensionError
+from gcs.control.design_cache import default_design
 from gcs.control.formation import FormationController, circle_through
-from gcs.control.model import DimensionError, Plant
+from gcs.control.model import Plant
+from gcs.control.regulator import leader_reference
 from gcs.control.setpoint import OutputMap
 from gcs.offline import simulator
 from gcs.offline.config import ScenarioConfig, shipped_scenario
@@ -59,8 +62,8 @@ def test_circle_through_puts_the_leader_on_the_circle_moving_along_it() -> None:
 
 def _controller(cfg: ScenarioConfig, dt: float, mode: str = "reference") -> FormationController:
     plant = model.paper_plant()
-    design, obs = synthesis.default_design()
-    ref = synthesis.leader_reference(plant, cfg.control.omega_rad_s)
+    design, obs = default_design()
+    ref = leader_reference(plant, cfg.control.omega_rad_s)
     sched = simulator.scenario_schedule(cfg)
     return FormationController(
         plant, K=design.K, L=obs.L, X=ref.X, U=ref.U, A1=model.exosystem(cfg.control.omega_rad_s),

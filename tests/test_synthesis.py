@@ -11,25 +11,23 @@ import scipy.linalg as sla
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.control.model import INPUT_BOUNDS, AssumptionError, DimensionError, Plant, exosystem, paper_plant
-from gcs.control.synthesis import (
-    DEFAULT_GAIN_BOUND,
-    FrftcDesign,
-    GainBound,
-    default_design,
-    diagnose_paper_lmi,
-    hinf_norm,
-    leader_reference,
-    observer_gain,
-    regulator_equations,
-    regulator_for_eigenvalue,
-    synthesize_flqr,
-    synthesize_frftc,
-)
+from gcs.control.checks import DimensionError
+from gcs.control.design_cache import default_design
+from gcs.control.designs import FrftcDesign
+from gcs.control.flqr import synthesize_flqr
+from gcs.control.frftc_lmi import synthesize_frftc
+from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
+from gcs.control.hinf import hinf_norm
+from gcs.control.luenberger import observer_gain
+from gcs.control.model import AssumptionError, Plant, exosystem, paper_plant
+from gcs.control.paper import LAMBDA_INTERVAL
+from gcs.control.paper_lmi import diagnose_paper_lmi
+from gcs.control.regulator import leader_reference, regulator_equations, regulator_for_eigenvalue
 from gcs.control.topology import full, line
+from protocol.faults import PAPER_INPUT_BOUNDS as INPUT_BOUNDS
 
 PLANT = paper_plant()
-BA = PLANT.B @ np.diag(INPUT_BOUNDS)
+BA = PLANT.B @ np.diag(INPUT_BOUNDS)  # rebuilt here, independent of model.fault_input_matrix
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +78,7 @@ def _hinf_hamiltonian(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:
 # --- repaired FRFTC LMI ----------------------------------------------------------------------------
 def test_default_design_is_optimal_and_certified(design: FrftcDesign) -> None:
     assert design.status == "optimal" and design.ok
-    assert design.lambda_interval == (0.1, 5.5)
+    assert design.lambda_interval == LAMBDA_INTERVAL == (0.1, 5.5)
     assert design.gain_bound == DEFAULT_GAIN_BOUND and design.gain_bound.kind == "disk"
     assert design.K.shape == (2, 4) and np.all(np.isfinite(design.K))
     assert design.stats.solver == "CLARABEL" and design.stats.solve_time_s > 0
@@ -217,7 +215,7 @@ def test_paper_lmi_is_infeasible_with_reason() -> None:
     L = observer_gain(PLANT).L
     diag = diagnose_paper_lmi(PLANT, L, line(4).eigenvalues())
     assert not diag.feasible and "infeasible" in diag.status
-    assert diag.vpsi_block == [[0.0, 0.0], [0.0101, 0.0]]
+    assert diag.unmeasured_block == ((0.0, 0.0), (0.0101, 0.0))
     assert diag.xi2_eigs[-1] > 0
     for part in ("measures only x, z", "(v, psi_V) block", "whatever L is", "zero diagonal", "max eig(Xi2)"):
         assert part in diag.reason
@@ -226,12 +224,18 @@ def test_paper_lmi_is_infeasible_with_reason() -> None:
 
 @settings(max_examples=25, deadline=None)
 @given(st.lists(st.floats(-50, 50), min_size=8, max_size=8))
-def test_xi2_never_negative_definite_for_any_L(entries: list[float]) -> None:
+def test_paper_lmi_infeasible_for_any_L(entries: list[float]) -> None:
+    """Whatever L: diagnose_paper_lmi reports the (v, psi_V) block of A - LC as A's own, an Xi2 with a
+    non-negative eigenvalue (interlacing with that block's symmetric part, eigenvalues +-0.0101), and
+    no solution of (25)."""
     L = np.array(entries).reshape(4, 2)
+    diag = diagnose_paper_lmi(PLANT, L, [0.12, 3.5])
+    assert diag.unmeasured_block == ((0.0, 0.0), (0.0101, 0.0))
     ALC = PLANT.A - L @ PLANT.C
-    np.testing.assert_array_equal(ALC[2:, 2:], PLANT.A[2:, 2:])
-    # Interlacing: the (v, psi_V) principal block of Xi2 has eigenvalues +-0.0101.
-    assert np.linalg.eigvalsh(ALC + ALC.T)[-1] >= 0.0101 - 1e-12
+    np.testing.assert_allclose(diag.xi2_eigs, np.linalg.eigvalsh(ALC + ALC.T), rtol=1e-12, atol=1e-12)
+    assert diag.xi2_eigs[-1] >= 0.0101 - 1e-12
+    assert not diag.feasible and diag.status != "optimal"
+    assert "cannot be negative definite" in diag.reason and "whatever L is" in diag.reason
 
 
 def test_paper_lmi_feasible_when_everything_is_measured() -> None:
@@ -239,7 +243,7 @@ def test_paper_lmi_feasible_when_everything_is_measured() -> None:
     P = Plant(PLANT.A, PLANT.B, np.eye(4), np.zeros((4, 2)))
     diag = diagnose_paper_lmi(P, PLANT.A + np.eye(4), [0.5, 2.0])
     assert diag.feasible and diag.status == "optimal" and "feasible" in diag.reason
-    assert diag.vpsi_block == []
+    assert diag.unmeasured_block == ()
 
 
 # --- FLQR ------------------------------------------------------------------------------------------

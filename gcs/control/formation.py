@@ -34,8 +34,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from gcs.control.checks import DimensionError, check_matrix
 from gcs.control.law import ConsensusLaw, formation_compensation
-from gcs.control.model import DimensionError, check_matrix
 from gcs.control.observers import DiscreteDistributedObserver, DiscreteObserver, zoh
 from gcs.control.setpoint import OutputMap
 

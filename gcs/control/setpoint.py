@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gcs.control.model import DimensionError
+from gcs.control.checks import DimensionError
 
 F64 = NDArray[np.float64]
 

@@ -20,10 +20,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.control import model, synthesis
+from gcs.control import model
 from gcs.control.ace import SlidingAce
+from gcs.control.design_cache import default_design
 from gcs.control.formation import FormationController, TickOutput, circle_through
 from gcs.control.law import check_formation
+from gcs.control.regulator import leader_reference
 from gcs.control.topology import Topology
 from gcs.links.vehicle_view import VehicleView
 from gcs.security import Status
@@ -120,13 +122,13 @@ class FormationLoop:
         self.link_timeout_s = float(link_timeout_s)
         plant = model.paper_plant()
         if design is None:
-            design, obs = synthesis.default_design(plant, lambda_interval)
+            design, obs = default_design(plant, lambda_interval)
         else:
             design, obs = design
         if not design.ok:
             raise RuntimeError(f"FRFTC synthesis failed: status {design.status}")
         self.design = design
-        ref = synthesis.leader_reference(plant, omega_rad_s)
+        ref = leader_reference(plant, omega_rad_s)
         h = np.array([[dn, de, 0.0, 0.0] for dn, de in offsets_ne_m], dtype=float)
         check_formation(plant, h)
         self.h_ne = h[:, :2].copy()

@@ -124,12 +124,12 @@ class SecurityDriver:
         self._resynth = asyncio.create_task(self._resynthesize(a.lam_lo, a.lam_hi))
 
     async def _resynthesize(self, lo: float, hi: float) -> None:
-        from gcs.control.synthesis import synthesize_frftc
+        from gcs.control.design_cache import cached_frftc_design
 
         plant = model.paper_plant()
         L = self.loop.ctl.observer_gain
         try:
-            design = await asyncio.to_thread(synthesize_frftc, plant, L, (lo, hi))
+            design = await asyncio.to_thread(cached_frftc_design, plant, L, (lo, hi))
         except Exception as exc:  # a solver failure is reported, the old gain stays
             self._finish(self.schema.gain_failed(self._t(), f"synthesis raised {exc!r}"))
             return
