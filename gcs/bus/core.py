@@ -1,0 +1,553 @@
+"""The ground station's Zenoh bus: non-blocking publishing, the command queryable, resilience.
+
+Threads and hand-offs (the service's asyncio tick never touches zenoh):
+
+* ``publish_*`` (called on the service loop) only append to a deque and set an Event. State, ACE
+  and link messages share a bounded drop-oldest queue (counted in ``dropped``); events and topology
+  go to a separate queue that is never trimmed below ``reliable_limit`` (an overflow is logged and
+  counted in ``reliable_dropped``) and are put with ``CongestionControl.BLOCK``.
+* ``bus-session`` thread: opens the session (retrying in the background while it fails: listen
+  port taken, client without a router), declares the queryables, does every ``put``, polls the
+  connection state, and tears everything down in ``finally``: queryables, then the command
+  thread, a last flush of events, publishers, and the session itself, in that order.
+* zenoh query callbacks only ``put_nowait`` the query into a Python queue.
+* ``bus-commands`` thread: decodes each query with :func:`protocol.messages.decode_command`; a bad
+  one is answered at once (``reply_err`` with a :class:`CommandReply`) and never reaches the
+  service; a good one is handed to ``on_command`` ON THE SERVICE LOOP with
+  ``loop.call_soon_threadsafe`` and its reply sent back. A command the loop has not started within
+  ``command_timeout_s`` is cancelled (not executed) and answered with an error.
+
+Every event is appended to the :class:`gcs.eventlog.EventLog` (if given) before it is queued.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import contextlib
+import json
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from gcs.bus.settings import SessionSettings
+from gcs.eventlog import EventLog
+from protocol import keys
+from protocol.messages import (
+    AceMsg,
+    Command,
+    CommandError,
+    CommandReply,
+    ConfigMsg,
+    EventMsg,
+    LinkMsg,
+    Payload,
+    StateMsg,
+    TopologyMsg,
+    decode_command,
+)
+
+log = logging.getLogger("gcs.bus")
+
+OnCommand = Callable[[Command], CommandReply]
+OnConnectivity = Callable[[bool], None]
+
+
+def zenoh_config(entries: dict[str, Any]) -> zenoh.Config:
+    """A ``zenoh.Config`` from ``key path -> value`` entries (documented Config API: insert_json5)."""
+    conf = zenoh.Config()
+    for key, value in entries.items():
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
+@dataclass(frozen=True)
+class BusStatus:
+    """A snapshot of the bus. ``connected``: the session is open and, when connect endpoints are
+    configured, at least one router/peer is reached (an embedded peer is connected once open)."""
+
+    session_open: bool
+    connected: bool
+    routers: int
+    peers: int
+    published: int
+    dropped: int
+    reliable_dropped: int
+    put_errors: int
+    queued: int
+    reliable_queued: int
+    reconnects: int
+    open_failures: int
+    commands_ok: int
+    commands_failed: int
+    commands_rejected: int
+    commands_dropped: int
+    config_queries: int
+    events_logged: int
+    event_log_errors: int
+    last_error: str | None
+
+
+class Bus:
+    """``Bus(formation_id, listen=..., connect=..., mode="peer", event_log=...)``; :meth:`start` it on
+    the service loop, publish from the loop, :meth:`close` at the end (idempotent)."""
+
+    def __init__(
+        self,
+        formation_id: str,
+        *,
+        listen: Sequence[str] | None = None,
+        connect: Sequence[str] = (),
+        mode: str = "peer",
+        allow_remote: bool = False,
+        event_log: EventLog | None = None,
+        state_queue: int = 1024,
+        reliable_limit: int = 100_000,
+        command_timeout_s: float = 2.0,
+        retry_period_s: float = 0.5,
+        inbox_size: int = 1024,
+    ) -> None:
+        self.formation_id = keys.validate_formation_id(formation_id)
+        self.settings = SessionSettings(mode=mode, listen=listen, connect=tuple(connect),
+                                        allow_remote=allow_remote)
+        if state_queue < 1 or reliable_limit < 1 or inbox_size < 1:
+            raise ValueError("state_queue, reliable_limit and inbox_size must be >= 1")
+        if not command_timeout_s > 0 or not retry_period_s > 0:
+            raise ValueError("command_timeout_s and retry_period_s must be > 0")
+        self.event_log = event_log
+        self.command_timeout_s = float(command_timeout_s)
+        self.retry_period_s = float(retry_period_s)
+        self.reliable_limit = int(reliable_limit)
+        self._lossy: deque[Payload] = deque(maxlen=int(state_queue))
+        self._reliable: deque[Payload] = deque()
+        self._inbox: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(maxsize=int(inbox_size))
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._stop_commands = threading.Event()
+        self._close_lock = threading.Lock()
+        self._closed = False
+        self._started = False
+        self._session: zenoh.Session | None = None
+        self._queryables: list[Any] = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._config: bytes | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._on_command: OnCommand | None = None
+        self._on_connectivity: OnConnectivity | None = None
+        self._worker: threading.Thread | None = None
+        self._commands: threading.Thread | None = None
+        self._key_cmd_prefix = keys.formation(self.formation_id) + "/cmd/"
+        self._key_config = keys.config(self.formation_id)
+        # counters (each written by one thread only)
+        self._n = dict.fromkeys(
+            ("published", "dropped", "reliable_dropped", "put_errors", "reconnects", "open_failures",
+             "commands_ok", "commands_failed", "commands_rejected", "commands_dropped", "config_queries",
+             "events_logged", "event_log_errors"), 0)
+        self._routers = self._peers = 0
+        self._connected = False
+        self._ever_connected = False
+        self._last_error: str | None = None
+
+    # --- life cycle -------------------------------------------------------------------------------
+    def start(self, loop: asyncio.AbstractEventLoop, on_command: OnCommand,
+              on_connectivity: OnConnectivity | None = None) -> None:
+        """Start the bus threads; returns at once and never raises because of zenoh.
+
+        ``on_command(cmd) -> CommandReply`` runs on ``loop``; so does ``on_connectivity(connected)``
+        on every change of :attr:`BusStatus.connected`."""
+        if self._started:
+            raise RuntimeError("Bus.start() called twice")
+        if self._closed:
+            raise RuntimeError("Bus.start() after close()")
+        self._started = True
+        self._loop, self._on_command, self._on_connectivity = loop, on_command, on_connectivity
+        self._commands = threading.Thread(target=self._serve_commands, name="bus-commands", daemon=True)
+        self._worker = threading.Thread(target=self._run, name="bus-session", daemon=True)
+        self._commands.start()
+        self._worker.start()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Undeclare queryables and publishers, then close the session; join the threads. Idempotent."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        self._wake.set()
+        worker = self._worker
+        try:
+            if worker is not None:
+                worker.join(timeout_s)
+                if worker.is_alive():
+                    log.error("bus: the session thread did not stop within %.1f s", timeout_s)
+        finally:
+            self._stop_commands.set()
+            if self._commands is not None and self._commands is not threading.current_thread():
+                self._commands.join(max(0.1, timeout_s / 2))
+
+    async def aclose(self) -> None:
+        """:meth:`close` from a coroutine, off the loop (the loop keeps running meanwhile)."""
+        await asyncio.get_running_loop().run_in_executor(None, self.close)
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- publishing (service loop; never blocks) ---------------------------------------------------
+    def publish_state(self, msg: StateMsg) -> None:
+        if msg.formation_id != self.formation_id:
+            raise ValueError(f"StateMsg.formation_id {msg.formation_id!r} is not this bus's "
+                             f"{self.formation_id!r}")
+        self._lossy_put(msg)
+
+    def publish_ace(self, msg: AceMsg) -> None:
+        self._lossy_put(msg)
+
+    def publish_link(self, msg: LinkMsg) -> None:
+        self._lossy_put(msg)
+
+    def publish_topology(self, msg: TopologyMsg) -> None:
+        self._reliable_put(msg)
+
+    def publish_event(self, msg: EventMsg) -> None:
+        """Append the event to the log first (so it survives a bus outage), then queue it."""
+        if self.event_log is not None:
+            try:
+                self.event_log.write(msg)
+                self._n["events_logged"] += 1
+            except (OSError, ValueError) as exc:
+                self._n["event_log_errors"] += 1
+                log.error("bus: event log write failed: %s", exc)
+        self._reliable_put(msg)
+
+    def set_config(self, msg: ConfigMsg) -> None:
+        """The configuration the ``config`` queryable answers with from now on."""
+        self._config = msg.to_json()
+
+    def _lossy_put(self, msg: Payload) -> None:
+        if self._closed:
+            return
+        if len(self._lossy) == self._lossy.maxlen:
+            self._n["dropped"] += 1  # the append below evicts the oldest
+        self._lossy.append(msg)
+        self._wake.set()
+
+    def _reliable_put(self, msg: Payload) -> None:
+        if self._closed:
+            return
+        if len(self._reliable) >= self.reliable_limit:
+            self._reliable.popleft()
+            self._n["reliable_dropped"] += 1
+            if self._n["reliable_dropped"] in (1, 10, 100) or self._n["reliable_dropped"] % 1000 == 0:
+                log.error("bus: reliable queue over %d: %d events/topologies dropped (still in the log)",
+                          self.reliable_limit, self._n["reliable_dropped"])
+        self._reliable.append(msg)
+        self._wake.set()
+
+    def status(self) -> BusStatus:
+        n = self._n
+        return BusStatus(
+            session_open=self._session is not None, connected=self._connected,
+            routers=self._routers, peers=self._peers, queued=len(self._lossy),
+            reliable_queued=len(self._reliable), last_error=self._last_error,
+            **{k: n[k] for k in (
+                "published", "dropped", "reliable_dropped", "put_errors", "reconnects", "open_failures",
+                "commands_ok", "commands_failed", "commands_rejected", "commands_dropped",
+                "config_queries", "events_logged", "event_log_errors")},
+        )
+
+    # --- session thread -----------------------------------------------------------------------------
+    def _run(self) -> None:
+        next_poll = 0.0
+        try:
+            while not self._stop.is_set():
+                if self._session is None:
+                    if not self._open():
+                        self._stop.wait(self.retry_period_s)
+                        continue
+                    next_poll = 0.0
+                if not (self._reliable or self._lossy):
+                    self._wake.wait(0.1)
+                self._wake.clear()
+                self._drain()
+                now = time.monotonic()
+                if now >= next_poll:
+                    self._poll_connection()
+                    next_poll = now + 0.25
+        except Exception:  # never let the thread die silently
+            log.exception("bus: session thread failed")
+        finally:
+            self._teardown()
+
+    def _open(self) -> bool:
+        try:
+            session = zenoh.open(zenoh_config(self.settings.entries()))
+        except Exception as exc:
+            self._n["open_failures"] += 1
+            msg = f"cannot open the zenoh session ({self.settings.describe()}): {_first_line(exc)}"
+            if msg != self._last_error or self._n["open_failures"] % 60 == 1:
+                log.warning("bus: %s; retrying every %.1f s", msg, self.retry_period_s)
+            self._last_error = msg
+            return False
+        try:
+            self._queryables.append(session.declare_queryable(keys.cmd_all(self.formation_id),
+                                                              self._on_cmd_query))
+            self._queryables.append(session.declare_queryable(self._key_config, self._on_config_query))
+        except Exception as exc:
+            self._last_error = f"cannot declare the queryables: {_first_line(exc)}"
+            log.warning("bus: %s", self._last_error)
+            self._undeclare_all()
+            _quietly(session.close)
+            return False
+        self._session = session
+        self._last_error = None
+        log.info("bus: zenoh session open (%s), formation %s", self.settings.describe(), self.formation_id)
+        return True
+
+    def _on_cmd_query(self, query: zenoh.Query) -> None:
+        self._hand_over("cmd", query)
+
+    def _on_config_query(self, query: zenoh.Query) -> None:
+        self._hand_over("config", query)
+
+    def _hand_over(self, kind: str, query: zenoh.Query) -> None:
+        """zenoh callback: hand the query over, never block, never call zenoh (bar dropping it)."""
+        try:
+            self._inbox.put_nowait((kind, query))
+        except queue.Full:
+            self._n["commands_dropped"] += 1
+            _quietly(query.drop)
+
+    def _drain(self, deadline: float | None = None, budget: int = 5000) -> None:
+        """Put what is queued, events and topology first; at most ``budget`` messages per pass so
+        the connection poll still runs under a flood. With a ``deadline`` (shutdown) only the
+        reliable queue is flushed."""
+        for _ in range(budget):
+            if deadline is not None and time.monotonic() > deadline:
+                return
+            if self._reliable:
+                self._put(self._reliable.popleft(), zenoh.CongestionControl.BLOCK)
+            elif self._lossy and deadline is None:
+                self._put(self._lossy.popleft(), zenoh.CongestionControl.DROP)
+            else:
+                return
+
+    def _key_of(self, msg: Payload) -> str:
+        fid = self.formation_id
+        if isinstance(msg, StateMsg):
+            return keys.state(fid, msg.sysid)
+        if isinstance(msg, LinkMsg):
+            return keys.link(fid, msg.sysid)
+        if isinstance(msg, AceMsg):
+            return keys.ace(fid)
+        if isinstance(msg, TopologyMsg):
+            return keys.topology(fid)
+        if isinstance(msg, EventMsg):
+            return keys.event(fid)
+        raise TypeError(f"no key for {type(msg).__name__}")
+
+    def _put(self, msg: Payload, congestion: zenoh.CongestionControl) -> None:
+        session = self._session
+        if session is None:
+            return
+        try:
+            key = self._key_of(msg)
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_JSON,
+                                                congestion_control=congestion)
+                self._publishers[key] = pub
+            pub.put(msg.to_json())
+            self._n["published"] += 1
+        except Exception as exc:
+            self._n["put_errors"] += 1
+            self._last_error = f"put failed: {_first_line(exc)}"
+            if self._n["put_errors"] in (1, 10, 100) or self._n["put_errors"] % 1000 == 0:
+                log.warning("bus: %s (%d so far)", self._last_error, self._n["put_errors"])
+
+    def _poll_connection(self) -> None:
+        session = self._session
+        if session is None:
+            return
+        try:
+            info = session.info
+            self._routers, self._peers = len(info.routers_zid()), len(info.peers_zid())
+        except Exception as exc:
+            self._last_error = f"session info failed: {_first_line(exc)}"
+            return
+        connected = not self.settings.connect or (self._routers + self._peers) > 0
+        if connected == self._connected:
+            return
+        self._connected = connected
+        if connected:
+            if self._ever_connected:
+                self._n["reconnects"] += 1
+                log.warning("bus: reconnected (%d routers, %d peers)", self._routers, self._peers)
+            else:
+                log.info("bus: connected (%d routers, %d peers)", self._routers, self._peers)
+            self._ever_connected = True
+        else:
+            log.warning("bus: lost every router/peer of %s; zenoh keeps retrying",
+                        ", ".join(self.settings.connect))
+        self._notify_connectivity(connected)
+
+    def _notify_connectivity(self, connected: bool) -> None:
+        cb, loop = self._on_connectivity, self._loop
+        if cb is None or loop is None:
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is closed
+            loop.call_soon_threadsafe(cb, connected)
+
+    def _teardown(self) -> None:
+        session = self._session
+        try:
+            self._undeclare_queryables()
+        finally:
+            try:
+                self._stop_commands.set()
+                if self._commands is not None:
+                    self._commands.join(self.command_timeout_s + 1.0)
+                self._drop_inbox()
+                if session is not None:
+                    self._drain(deadline=time.monotonic() + 1.0)  # last events and topology
+            finally:
+                self._undeclare_all()
+                self._session = None
+                self._connected = False
+                if session is not None:
+                    _quietly(session.close)
+
+    def _undeclare_queryables(self) -> None:
+        qs, self._queryables = self._queryables, []
+        for q in qs:
+            _quietly(q.undeclare)
+
+    def _undeclare_all(self) -> None:
+        self._undeclare_queryables()
+        pubs, self._publishers = self._publishers, {}
+        for p in pubs.values():
+            _quietly(p.undeclare)
+
+    def _drop_inbox(self) -> None:
+        while True:
+            try:
+                _, q = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            _quietly(q.drop)
+
+    # --- command thread -----------------------------------------------------------------------------
+    def _serve_commands(self) -> None:
+        while True:
+            try:
+                kind, query = self._inbox.get(timeout=0.1)
+            except queue.Empty:
+                if self._stop_commands.is_set():
+                    return
+                continue
+            try:
+                self._answer(kind, query)
+            except Exception:
+                log.exception("bus: answering a query failed")
+            finally:
+                _quietly(query.drop)
+
+    def _answer(self, kind: str, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        if kind == "config":
+            self._n["config_queries"] += 1
+            if self._config is None:
+                query.reply_err(b"no configuration published yet")
+            else:
+                query.reply(self._key_config, self._config, encoding=zenoh.Encoding.APPLICATION_JSON)
+            return
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        verb = key[len(self._key_cmd_prefix):] if key.startswith(self._key_cmd_prefix) else ""
+        if verb not in keys.COMMAND_VERBS:
+            if not payload:
+                return  # e.g. a wildcard get on formation/<id>/**: only the config answers
+            reply = CommandReply.failure(
+                None, f"key: commands go to {self._key_cmd_prefix}<verb> with verb one of "
+                      f"{', '.join(keys.COMMAND_VERBS)}; got {key!r}")
+        else:
+            reply = self._execute(verb, payload)
+        if reply.ok:
+            query.reply(key, reply.to_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
+        else:
+            query.reply_err(reply.to_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    def _execute(self, verb: str, payload: bytes) -> CommandReply:
+        try:
+            cmd = decode_command(payload)
+        except CommandError as exc:
+            self._n["commands_rejected"] += 1
+            return CommandReply.failure(verb, str(exc))
+        if cmd.cmd != verb:
+            self._n["commands_rejected"] += 1
+            return CommandReply.failure(verb, f"cmd: {cmd.cmd!r} sent to the key of {verb!r}")
+        reply = self._dispatch(cmd)
+        self._n["commands_ok" if reply.ok else "commands_failed"] += 1
+        return reply
+
+    def _dispatch(self, cmd: Command) -> CommandReply:
+        """Run ``on_command(cmd)`` on the service loop and wait for it (bounded, interruptible)."""
+        loop, handler = self._loop, self._on_command
+        if loop is None or handler is None:
+            return CommandReply.failure(cmd.cmd, "the ground station is not accepting commands")
+        fut: concurrent.futures.Future[CommandReply] = concurrent.futures.Future()
+
+        def run() -> None:
+            if not fut.set_running_or_notify_cancel():
+                return  # the bus gave up waiting: do not execute a command reported as failed
+            try:
+                fut.set_result(handler(cmd))
+            except Exception as exc:
+                fut.set_exception(exc)
+
+        try:
+            loop.call_soon_threadsafe(run)
+        except RuntimeError:
+            return CommandReply.failure(cmd.cmd, "the ground station loop is not running")
+        deadline = time.monotonic() + self.command_timeout_s
+        while True:
+            try:
+                result = fut.result(timeout=0.05)
+                break
+            except TimeoutError:
+                stopping = self._stop_commands.is_set() or self._stop.is_set()
+                if not stopping and time.monotonic() < deadline:
+                    continue
+                if fut.cancel():
+                    why = "shutting down" if stopping else f"busy for {self.command_timeout_s:g} s"
+                    return CommandReply.failure(cmd.cmd, f"not executed: the ground station is {why}")
+                if time.monotonic() > deadline + self.command_timeout_s:
+                    return CommandReply.failure(cmd.cmd, "timed out while executing")
+            except Exception as exc:
+                log.error("bus: on_command(%s) raised %s: %s", cmd.cmd, type(exc).__name__, exc)
+                return CommandReply.failure(cmd.cmd, f"internal error: {type(exc).__name__}: {exc}")
+        if not isinstance(result, CommandReply):
+            return CommandReply.failure(cmd.cmd, f"internal error: on_command returned "
+                                                 f"{type(result).__name__}, not a CommandReply")
+        return result
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    first = text[0] if text else type(exc).__name__
+    return first.split(" at /", 1)[0][:300]  # zenoh appends Rust source locations
+
+
+def _quietly(fn: Callable[[], Any]) -> None:
+    try:
+        fn()
+    except Exception as exc:  # undeclare/close/drop after the session went away
+        log.debug("bus: %s: %s", getattr(fn, "__name__", fn), exc)
