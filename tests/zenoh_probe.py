@@ -2,7 +2,8 @@
 ``protocol.messages``, and nothing of ``gcs`` (it checks, and reports, that it never loads it).
 
 ``python tests/zenoh_probe.py ENDPOINT KEY [--mode client|peer]``: prints ``ready``, then one JSON
-line per sample ``{"key", "schema", "error", "t_rx", "payload"}`` (the payload decoded with
+line per sample ``{"key", "schema", "error", "t_rx", "payload"}`` (``t_rx``: wall clock when the
+zenoh callback ran) (the payload decoded with
 ``protocol.messages.decode``; ``error`` when it does not decode), and on SIGINT/SIGTERM or a closed
 stdin a last line ``{"end": true, "gcs_loaded": bool, "received": n}``, then exit 0.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
 import signal
 import sys
 import threading
@@ -35,18 +37,22 @@ def main(endpoint: str, key: str, mode: str) -> int:
         signal.signal(sig, lambda *_: stop.set())
     threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
     received = 0
+    inbox: queue.Queue[tuple[float, str, bytes]] = queue.Queue()
+
+    def on_sample(sample: zenoh.Sample) -> None:  # stamp on arrival, hand off, never block
+        inbox.put((time.time(), str(sample.key_expr), sample.payload.to_bytes()))
+
     with zenoh.open(conf) as session:
-        sub = session.declare_subscriber(key)
+        sub = session.declare_subscriber(key, on_sample)
         try:
             print("ready", flush=True)
             while not stop.is_set():
-                sample = sub.try_recv()
-                if sample is None:
-                    time.sleep(0.001)
+                try:
+                    t_rx, key_expr, raw = inbox.get(timeout=0.05)
+                except queue.Empty:
                     continue
                 received += 1
-                raw = sample.payload.to_bytes()
-                line: dict[str, object] = {"key": str(sample.key_expr), "t_rx": time.time()}
+                line: dict[str, object] = {"key": key_expr, "t_rx": t_rx}
                 try:
                     msg = messages.decode(raw)
                     line.update(schema=msg.SCHEMA, error=None, payload=msg.to_dict())
