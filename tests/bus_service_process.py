@@ -3,7 +3,12 @@ publishes state through a :class:`gcs.bus.Bus` (live queryables on ``cmd/**`` an
 and answers commands; SIGINT/SIGTERM stop the loop, ``finally`` closes the bus, exit 0.
 
 ``python tests/bus_service_process.py FORMATION LISTEN_ENDPOINT`` prints ``ready`` once the bus is
-connected, ``closed`` after ``Bus.close()`` returned.
+connected, ``closed in X s`` after ``Bus.close()`` returned.
+
+Measured with eclipse-zenoh 1.10: a callback subscriber or queryable declared from the MAIN thread
+and still alive at interpreter exit hangs the exit (zenoh's callback threads are non-daemon); the
+bus declares its queryables from its daemon session thread, so even a bus nobody closed does not
+hang the exit. The bus still undeclares and closes everything, in order, in ``close()``.
 """
 
 from __future__ import annotations
@@ -20,6 +25,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from gcs.bus import Bus
 from protocol.messages import Command, CommandReply, ConfigMsg, StateMsg
 
+#: Held at module level, as a long-lived service object would be: it is still alive when the
+#: interpreter exits, so a session that close() did not shut down would hang the exit.
+BUSES: list[Bus] = []
+
 
 async def main(formation_id: str, listen: str) -> int:
     loop = asyncio.get_running_loop()
@@ -27,6 +36,7 @@ async def main(formation_id: str, listen: str) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     bus = Bus(formation_id, listen=[listen])
+    BUSES.append(bus)
 
     def on_command(cmd: Command) -> CommandReply:
         return CommandReply.success(cmd.cmd, pid=__import__("os").getpid())
@@ -49,8 +59,9 @@ async def main(formation_id: str, listen: str) -> int:
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), 0.02)
     finally:
+        t_close = time.monotonic()
         bus.close()
-        print("closed", flush=True)
+        print(f"closed in {time.monotonic() - t_close:.3f} s", flush=True)
     return 0
 
 

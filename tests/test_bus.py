@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from gcs.bus import Bus, ConfigUnavailable, client_session, fetch_config, send_command
 from gcs.eventlog import EventLog, read_events
@@ -136,6 +137,10 @@ def test_a_burst_of_2000_events_arrives_complete(loop: LoopThread, tmp_path: Pat
               f"events received {len(events)}, states received {states}, states dropped {st.dropped}")
         assert st.reliable_dropped == 0 and st.put_errors == 0
         assert publish_s < 5.0, "publishing from the loop must not wait for zenoh"
+        # events wait for a congested link (BLOCK), states give way (DROP)
+        pubs = bus._publishers  # type: ignore[attr-defined]
+        assert pubs[keys.event(FID)].congestion_control == zenoh.CongestionControl.BLOCK
+        assert pubs[keys.state(FID, 2)].congestion_control == zenoh.CongestionControl.DROP
     finally:
         bus.close()
         log.close()
@@ -291,6 +296,34 @@ def test_a_busy_loop_or_a_failing_handler_gets_an_error_reply(loop: LoopThread) 
         assert bus.status().commands_failed == 3
     finally:
         bus.close()
+
+
+def test_close_interrupts_a_command_waiting_for_the_loop(loop: LoopThread) -> None:
+    ep = endpoint(free_port())
+    calls: list[m.Command] = []
+    bus = Bus(FID, listen=[ep], command_timeout_s=10.0)
+    release = threading.Event()
+    replies: list[m.CommandReply] = []
+    try:
+        bus.start(loop.loop, lambda c: (calls.append(c), m.CommandReply.success(c.cmd))[1])
+        wait_until(lambda: bus.status().connected, 10, "the bus session")
+        loop.loop.call_soon_threadsafe(release.wait, 10.0)  # the service loop is stuck
+        sender = threading.Thread(target=lambda: replies.append(
+            send_command(m.IsolateCmd(sysid=4), formation_id=FID, connect=ep, timeout_s=8)))
+        sender.start()
+        wait_until(lambda: bus.status().commands_in_flight == 1, 5, "the command to wait for the loop")
+        t0 = time.monotonic()
+        bus.close()
+        close_s = time.monotonic() - t0
+        sender.join(10)
+    finally:
+        release.set()
+        bus.close()
+    assert close_s < 1.5, f"close() took {close_s:.2f} s with a command in flight"
+    assert len(replies) == 1 and not replies[0].ok
+    assert replies[0].error == "not executed: the ground station is shutting down"
+    loop.call(lambda: None)
+    assert calls == []
 
 
 def test_config_queryable_answers_with_the_current_config(loop: LoopThread) -> None:

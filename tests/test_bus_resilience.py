@@ -72,6 +72,43 @@ def test_listen_port_taken_keeps_the_loop_running_and_logs_events(tmp_path: Path
         log.close()
 
 
+def test_router_not_there_yet_the_bus_connects_when_it_comes(tmp_path: Path) -> None:
+    port = free_port()
+    ep = endpoint(port)
+    log = EventLog(tmp_path / "events.jsonl")
+    bus = Bus(FID, connect=[ep], event_log=log)
+    routers: list[Router] = []
+    probe = None
+    try:
+        with LoopThread() as lt:
+            try:
+                bus.start(lt.loop, _ok)
+                for i in range(10):
+                    lt.call(lambda i=i: bus.publish_event(event(i)))
+                wait_until(lambda: bus.status().session_open, 10, "the peer session (opens without a router)")
+                ticks = lt.ticks
+                wait_until(lambda: lt.ticks >= ticks + 10, 5, "the loop to keep ticking")
+                assert not bus.status().connected
+                routers.append(Router(port))
+                wait_until(lambda: bus.status().connected, 15, "the bus to find the router that came late")
+                assert bus.status().reconnects == 0
+                probe = Probe(ep, keys.event(FID)).wait_ready()
+
+                def seen() -> bool:
+                    lt.call(lambda: bus.publish_event(event(50)))
+                    return bool(probe.samples(m.EVENT_SCHEMA)) if probe else False
+                wait_until(seen, 15, "an event through the late router", step=0.1)
+            finally:
+                bus.close()
+    finally:
+        if probe is not None:
+            probe.stop()
+        for r in routers:
+            r.stop()
+        log.close()
+    assert [e.t_s for e in read_events(log.path)][:10] == [float(i) for i in range(10)]
+
+
 def test_router_killed_and_restarted_publishing_resumes(tmp_path: Path) -> None:
     port = free_port()
     ep = endpoint(port)
@@ -155,8 +192,9 @@ def test_a_process_with_live_queryables_exits_promptly_on_sigint() -> None:
         out = proc.stdout.read()
         err = proc.stderr.read() if proc.stderr else ""
         assert rc == 0, err
-        assert "closed" in out and "Traceback" not in err
-        assert took < 3.0, f"exit took {took:.2f} s"
+        assert "closed in" in out and "Traceback" not in err
+        close_s = float(out.split("closed in ")[1].split()[0])
+        assert close_s < 1.5 and took < 3.0, f"close took {close_s:.2f} s, the exit {took:.2f} s"
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -283,7 +283,8 @@ _cmd_like = st.fixed_dictionaries(
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.one_of(st.binary(max_size=64), _cmd_like.map(lambda d: json.dumps(d).encode())))
+@given(st.one_of(st.binary(max_size=64), _json_values.map(lambda v: json.dumps(v).encode()),
+                 _cmd_like.map(lambda d: json.dumps(d).encode())))
 def test_decode_command_raises_only_command_error(payload: bytes) -> None:
     try:
         cmd = m.decode_command(payload)

@@ -89,6 +89,7 @@ class BusStatus:
     commands_failed: int
     commands_rejected: int
     commands_dropped: int
+    commands_in_flight: int
     config_queries: int
     events_logged: int
     event_log_errors: int
@@ -151,6 +152,7 @@ class Bus:
              "commands_ok", "commands_failed", "commands_rejected", "commands_dropped", "config_queries",
              "events_logged", "event_log_errors"), 0)
         self._routers = self._peers = 0
+        self._in_flight = 0
         self._connected = False
         self._ever_connected = False
         self._last_error: str | None = None
@@ -259,6 +261,7 @@ class Bus:
             session_open=self._session is not None, connected=self._connected,
             routers=self._routers, peers=self._peers, queued=len(self._lossy),
             reliable_queued=len(self._reliable), last_error=self._last_error,
+            commands_in_flight=self._in_flight,
             **{k: n[k] for k in (
                 "published", "dropped", "reliable_dropped", "put_errors", "reconnects", "open_failures",
                 "commands_ok", "commands_failed", "commands_rejected", "commands_dropped",
@@ -494,7 +497,11 @@ class Bus:
         if cmd.cmd != verb:
             self._n["commands_rejected"] += 1
             return CommandReply.failure(verb, f"cmd: {cmd.cmd!r} sent to the key of {verb!r}")
-        reply = self._dispatch(cmd)
+        self._in_flight = 1
+        try:
+            reply = self._dispatch(cmd)
+        finally:
+            self._in_flight = 0
         self._n["commands_ok" if reply.ok else "commands_failed"] += 1
         return reply
 
