@@ -116,6 +116,7 @@ class WatchModel:
 
 
 HEADER = ["sysid", "role", "mode", "armed", "status", "link", "age_s", "err_x_m", "err_z_m", "rate_hz"]
+RICH_HEADER = ["id", "role", "mode", "arm", "status", "link", "age s", "err x m", "err z m", "Hz"]
 
 
 def _ids(ids: list[int]) -> str:
@@ -138,13 +139,16 @@ def render_plain(model: WatchModel, source: str = "") -> str:
 
 def render_rich(model: WatchModel, source: str = "") -> Any:
     """The same picture as a rich renderable (table + lines)."""
+    from rich import box
     from rich.console import Group
     from rich.table import Table
     from rich.text import Text
 
-    table = Table(title=f"formation {model.formation_id} via {source}", expand=False)
-    for h in HEADER:
-        table.add_column(h, justify="right" if h not in ("role", "mode", "status", "link") else "left")
+    table = Table(title=f"formation {model.formation_id} via {source}", expand=False, box=box.SIMPLE_HEAD,
+                  padding=(0, 1, 0, 0), pad_edge=False)
+    for h in RICH_HEADER:  # short headers: the table fits 80 columns
+        table.add_column(h, no_wrap=True,
+                         justify="left" if h in ("role", "mode", "status", "link") else "right")
     for row in model.vehicle_rows():
         style = "red" if row[5] == "DOWN" or row[4] in ("LOST", "ISOLATED") else None
         table.add_row(*row, style=style)

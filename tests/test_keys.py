@@ -61,3 +61,15 @@ def test_parse_refuses_foreign_keys(key: str) -> None:
 
 def test_default_formation_id_is_valid() -> None:
     assert keys.validate_formation_id(keys.DEFAULT_FORMATION_ID) == keys.DEFAULT_FORMATION_ID
+
+
+def test_keys_module_imports_only_the_standard_library() -> None:
+    import ast
+    import sys
+    from pathlib import Path
+
+    tree = ast.parse(Path(keys.__file__).read_text())
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    stdlib = {*sys.stdlib_module_names, "__future__"}
+    assert names and all(n.split(".")[0] in stdlib for n in names), names

@@ -158,3 +158,27 @@ def test_watch_without_anything_to_connect_to_exits_1() -> None:
     assert rc == 1
     assert f"gcs watch: waiting for {ep}" in err and f"could not connect to {ep}" in err
     assert "Traceback" not in err
+
+
+def test_watch_on_a_terminal_draws_the_rich_table() -> None:
+    from gcs.watch import run_watch
+
+    ep = endpoint(free_port())
+    buf = io.StringIO()
+    stop = threading.Event()
+    with LoopThread() as lt:
+        bus = Bus(FID, listen=[ep])
+        feeder = threading.Thread(target=_feed, args=(bus, lt, stop), daemon=True)
+        try:
+            bus.start(lt.loop, lambda c: m.CommandReply.success(c.cmd))
+            wait_until(lambda: bus.status().connected, 10, "the bus session")
+            feeder.start()
+            assert run_watch(formation_id=FID, connect=ep, duration_s=2.5, out=buf, tty=True) == 0
+        finally:
+            stop.set()
+            feeder.join(5)
+            bus.close()
+    text = buf.getvalue()
+    assert f"formation {FID} via {ep}" in text
+    for needle in ("GUIDED", "ACE 1.25", "topology line epoch 3", "link_lost sysid 4"):
+        assert needle in text, needle
