@@ -183,8 +183,8 @@ def run_watch(*, formation_id: str, connect: str, duration_s: float | None = Non
     ``duration_s``. 0 on a clean end, 1 when it never connected."""
     import zenoh
 
-    from gcs.bus.core import zenoh_config
     from gcs.bus.settings import SessionSettings
+    from gcs.bus.zutil import zenoh_config
 
     out = out or sys.stdout
     tty = out.isatty() if tty is None else tty

@@ -7,7 +7,7 @@
 """
 
 from gcs.bus.client import ConfigUnavailable, NoAnswer, client_session, fetch_config, send_command
-from gcs.bus.core import Bus, BusStatus, zenoh_config
+from gcs.bus.core import Bus, BusStatus
 from gcs.bus.router import RouterError, run_router
 from gcs.bus.settings import (
     DEFAULT_ENDPOINT,
@@ -17,6 +17,7 @@ from gcs.bus.settings import (
     check_endpoints,
     parse_endpoint,
 )
+from gcs.bus.zutil import zenoh_config
 
 __all__ = [
     "DEFAULT_ENDPOINT",

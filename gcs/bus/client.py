@@ -12,8 +12,8 @@ from contextlib import contextmanager
 
 import zenoh
 
-from gcs.bus.core import zenoh_config
 from gcs.bus.settings import DEFAULT_ENDPOINT, SessionSettings
+from gcs.bus.zutil import zenoh_config
 from protocol import keys
 from protocol.messages import Command, CommandReply, ConfigMsg, PayloadError
 

@@ -10,12 +10,9 @@ Threads and hand-offs (the service's asyncio tick never touches zenoh):
   port taken, client without a router), declares the queryables, does every ``put``, polls the
   connection state, and tears everything down in ``finally``: queryables, then the command
   thread, a last flush of events, publishers, and the session itself, in that order.
-* zenoh query callbacks only ``put_nowait`` the query into a Python queue.
-* ``bus-commands`` thread: decodes each query with :func:`protocol.messages.decode_command`; a bad
-  one is answered at once (``reply_err`` with a :class:`CommandReply`) and never reaches the
-  service; a good one is handed to ``on_command`` ON THE SERVICE LOOP with
-  ``loop.call_soon_threadsafe`` and its reply sent back. A command the loop has not started within
-  ``command_timeout_s`` is cancelled (not executed) and answered with an error.
+* ``bus-commands`` thread (:mod:`gcs.bus.commands`): zenoh query callbacks only hand the query
+  over; bad commands are answered at once and never reach the service, good ones run
+  ``on_command`` ON THE SERVICE LOOP (``loop.call_soon_threadsafe``) and return its reply.
 
 Every event is appended to the :class:`gcs.eventlog.EventLog` (if given) before it is queued.
 """
@@ -23,11 +20,7 @@ Every event is appended to the :class:`gcs.eventlog.EventLog` (if given) before 
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import contextlib
-import json
-import logging
-import queue
 import threading
 import time
 from collections import deque
@@ -37,35 +30,22 @@ from typing import Any
 
 import zenoh
 
+from gcs.bus.commands import CommandServer, OnCommand
 from gcs.bus.settings import SessionSettings
+from gcs.bus.zutil import first_line, log, quietly, zenoh_config
 from gcs.eventlog import EventLog
 from protocol import keys
 from protocol.messages import (
     AceMsg,
-    Command,
-    CommandError,
-    CommandReply,
     ConfigMsg,
     EventMsg,
     LinkMsg,
     Payload,
     StateMsg,
     TopologyMsg,
-    decode_command,
 )
 
-log = logging.getLogger("gcs.bus")
-
-OnCommand = Callable[[Command], CommandReply]
 OnConnectivity = Callable[[bool], None]
-
-
-def zenoh_config(entries: dict[str, Any]) -> zenoh.Config:
-    """A ``zenoh.Config`` from ``key path -> value`` entries (documented Config API: insert_json5)."""
-    conf = zenoh.Config()
-    for key, value in entries.items():
-        conf.insert_json5(key, json.dumps(value))
-    return conf
 
 
 @dataclass(frozen=True)
@@ -128,31 +108,24 @@ class Bus:
         self.reliable_limit = int(reliable_limit)
         self._lossy: deque[Payload] = deque(maxlen=int(state_queue))
         self._reliable: deque[Payload] = deque()
-        self._inbox: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(maxsize=int(inbox_size))
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._stop_commands = threading.Event()
         self._close_lock = threading.Lock()
         self._closed = False
         self._started = False
         self._session: zenoh.Session | None = None
         self._queryables: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
-        self._config: bytes | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._on_command: OnCommand | None = None
         self._on_connectivity: OnConnectivity | None = None
         self._worker: threading.Thread | None = None
-        self._commands: threading.Thread | None = None
-        self._key_cmd_prefix = keys.formation(self.formation_id) + "/cmd/"
-        self._key_config = keys.config(self.formation_id)
+        self._commands = CommandServer(self.formation_id, command_timeout_s=self.command_timeout_s,
+                                       inbox_size=int(inbox_size), bus_stopping=self._stop)
         # counters (each written by one thread only)
         self._n = dict.fromkeys(
             ("published", "dropped", "reliable_dropped", "put_errors", "reconnects", "open_failures",
-             "commands_ok", "commands_failed", "commands_rejected", "commands_dropped", "config_queries",
              "events_logged", "event_log_errors"), 0)
         self._routers = self._peers = 0
-        self._in_flight = 0
         self._connected = False
         self._ever_connected = False
         self._last_error: str | None = None
@@ -169,10 +142,9 @@ class Bus:
         if self._closed:
             raise RuntimeError("Bus.start() after close()")
         self._started = True
-        self._loop, self._on_command, self._on_connectivity = loop, on_command, on_connectivity
-        self._commands = threading.Thread(target=self._serve_commands, name="bus-commands", daemon=True)
+        self._loop, self._on_connectivity = loop, on_connectivity
         self._worker = threading.Thread(target=self._run, name="bus-session", daemon=True)
-        self._commands.start()
+        self._commands.start(loop, on_command)
         self._worker.start()
 
     def close(self, timeout_s: float = 5.0) -> None:
@@ -190,9 +162,7 @@ class Bus:
                 if worker.is_alive():
                     log.error("bus: the session thread did not stop within %.1f s", timeout_s)
         finally:
-            self._stop_commands.set()
-            if self._commands is not None and self._commands is not threading.current_thread():
-                self._commands.join(max(0.1, timeout_s / 2))
+            self._commands.stop(max(0.1, timeout_s / 2))
 
     async def aclose(self) -> None:
         """:meth:`close` from a coroutine, off the loop (the loop keeps running meanwhile)."""
@@ -233,7 +203,7 @@ class Bus:
 
     def set_config(self, msg: ConfigMsg) -> None:
         """The configuration the ``config`` queryable answers with from now on."""
-        self._config = msg.to_json()
+        self._commands.set_config(msg.to_json())
 
     def _lossy_put(self, msg: Payload) -> None:
         if self._closed:
@@ -261,11 +231,7 @@ class Bus:
             session_open=self._session is not None, connected=self._connected,
             routers=self._routers, peers=self._peers, queued=len(self._lossy),
             reliable_queued=len(self._reliable), last_error=self._last_error,
-            commands_in_flight=self._in_flight,
-            **{k: n[k] for k in (
-                "published", "dropped", "reliable_dropped", "put_errors", "reconnects", "open_failures",
-                "commands_ok", "commands_failed", "commands_rejected", "commands_dropped",
-                "config_queries", "events_logged", "event_log_errors")},
+            commands_in_flight=self._commands.in_flight, **self._commands.counts, **n,
         )
 
     # --- session thread -----------------------------------------------------------------------------
@@ -296,39 +262,26 @@ class Bus:
             session = zenoh.open(zenoh_config(self.settings.entries()))
         except Exception as exc:
             self._n["open_failures"] += 1
-            msg = f"cannot open the zenoh session ({self.settings.describe()}): {_first_line(exc)}"
+            msg = f"cannot open the zenoh session ({self.settings.describe()}): {first_line(exc)}"
             if msg != self._last_error or self._n["open_failures"] % 60 == 1:
                 log.warning("bus: %s; retrying every %.1f s", msg, self.retry_period_s)
             self._last_error = msg
             return False
         try:
             self._queryables.append(session.declare_queryable(keys.cmd_all(self.formation_id),
-                                                              self._on_cmd_query))
-            self._queryables.append(session.declare_queryable(self._key_config, self._on_config_query))
+                                                              self._commands.on_cmd_query))
+            self._queryables.append(session.declare_queryable(keys.config(self.formation_id),
+                                                              self._commands.on_config_query))
         except Exception as exc:
-            self._last_error = f"cannot declare the queryables: {_first_line(exc)}"
+            self._last_error = f"cannot declare the queryables: {first_line(exc)}"
             log.warning("bus: %s", self._last_error)
             self._undeclare_all()
-            _quietly(session.close)
+            quietly(session.close)
             return False
         self._session = session
         self._last_error = None
         log.info("bus: zenoh session open (%s), formation %s", self.settings.describe(), self.formation_id)
         return True
-
-    def _on_cmd_query(self, query: zenoh.Query) -> None:
-        self._hand_over("cmd", query)
-
-    def _on_config_query(self, query: zenoh.Query) -> None:
-        self._hand_over("config", query)
-
-    def _hand_over(self, kind: str, query: zenoh.Query) -> None:
-        """zenoh callback: hand the query over, never block, never call zenoh (bar dropping it)."""
-        try:
-            self._inbox.put_nowait((kind, query))
-        except queue.Full:
-            self._n["commands_dropped"] += 1
-            _quietly(query.drop)
 
     def _drain(self, deadline: float | None = None, budget: int = 5000) -> None:
         """Put what is queued, events and topology first; at most ``budget`` messages per pass so
@@ -373,7 +326,7 @@ class Bus:
             self._n["published"] += 1
         except Exception as exc:
             self._n["put_errors"] += 1
-            self._last_error = f"put failed: {_first_line(exc)}"
+            self._last_error = f"put failed: {first_line(exc)}"
             if self._n["put_errors"] in (1, 10, 100) or self._n["put_errors"] % 1000 == 0:
                 log.warning("bus: %s (%d so far)", self._last_error, self._n["put_errors"])
 
@@ -385,7 +338,7 @@ class Bus:
             info = session.info
             self._routers, self._peers = len(info.routers_zid()), len(info.peers_zid())
         except Exception as exc:
-            self._last_error = f"session info failed: {_first_line(exc)}"
+            self._last_error = f"session info failed: {first_line(exc)}"
             return
         connected = not self.settings.connect or (self._routers + self._peers) > 0
         if connected == self._connected:
@@ -416,10 +369,7 @@ class Bus:
             self._undeclare_queryables()
         finally:
             try:
-                self._stop_commands.set()
-                if self._commands is not None:
-                    self._commands.join(self.command_timeout_s + 1.0)
-                self._drop_inbox()
+                self._commands.stop(self.command_timeout_s + 1.0)
                 if session is not None:
                     self._drain(deadline=time.monotonic() + 1.0)  # last events and topology
             finally:
@@ -427,134 +377,16 @@ class Bus:
                 self._session = None
                 self._connected = False
                 if session is not None:
-                    _quietly(session.close)
+                    quietly(session.close)
 
     def _undeclare_queryables(self) -> None:
         qs, self._queryables = self._queryables, []
         for q in qs:
-            _quietly(q.undeclare)
+            quietly(q.undeclare)
 
     def _undeclare_all(self) -> None:
         self._undeclare_queryables()
         pubs, self._publishers = self._publishers, {}
         for p in pubs.values():
-            _quietly(p.undeclare)
+            quietly(p.undeclare)
 
-    def _drop_inbox(self) -> None:
-        while True:
-            try:
-                _, q = self._inbox.get_nowait()
-            except queue.Empty:
-                return
-            _quietly(q.drop)
-
-    # --- command thread -----------------------------------------------------------------------------
-    def _serve_commands(self) -> None:
-        while True:
-            try:
-                kind, query = self._inbox.get(timeout=0.1)
-            except queue.Empty:
-                if self._stop_commands.is_set():
-                    return
-                continue
-            try:
-                self._answer(kind, query)
-            except Exception:
-                log.exception("bus: answering a query failed")
-            finally:
-                _quietly(query.drop)
-
-    def _answer(self, kind: str, query: zenoh.Query) -> None:
-        key = str(query.key_expr)
-        if kind == "config":
-            self._n["config_queries"] += 1
-            if self._config is None:
-                query.reply_err(b"no configuration published yet")
-            else:
-                query.reply(self._key_config, self._config, encoding=zenoh.Encoding.APPLICATION_JSON)
-            return
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-        verb = key[len(self._key_cmd_prefix):] if key.startswith(self._key_cmd_prefix) else ""
-        if verb not in keys.COMMAND_VERBS:
-            if not payload:
-                return  # e.g. a wildcard get on formation/<id>/**: only the config answers
-            reply = CommandReply.failure(
-                None, f"key: commands go to {self._key_cmd_prefix}<verb> with verb one of "
-                      f"{', '.join(keys.COMMAND_VERBS)}; got {key!r}")
-        else:
-            reply = self._execute(verb, payload)
-        if reply.ok:
-            query.reply(key, reply.to_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
-        else:
-            query.reply_err(reply.to_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
-
-    def _execute(self, verb: str, payload: bytes) -> CommandReply:
-        try:
-            cmd = decode_command(payload)
-        except CommandError as exc:
-            self._n["commands_rejected"] += 1
-            return CommandReply.failure(verb, str(exc))
-        if cmd.cmd != verb:
-            self._n["commands_rejected"] += 1
-            return CommandReply.failure(verb, f"cmd: {cmd.cmd!r} sent to the key of {verb!r}")
-        self._in_flight = 1
-        try:
-            reply = self._dispatch(cmd)
-        finally:
-            self._in_flight = 0
-        self._n["commands_ok" if reply.ok else "commands_failed"] += 1
-        return reply
-
-    def _dispatch(self, cmd: Command) -> CommandReply:
-        """Run ``on_command(cmd)`` on the service loop and wait for it (bounded, interruptible)."""
-        loop, handler = self._loop, self._on_command
-        if loop is None or handler is None:
-            return CommandReply.failure(cmd.cmd, "the ground station is not accepting commands")
-        fut: concurrent.futures.Future[CommandReply] = concurrent.futures.Future()
-
-        def run() -> None:
-            if not fut.set_running_or_notify_cancel():
-                return  # the bus gave up waiting: do not execute a command reported as failed
-            try:
-                fut.set_result(handler(cmd))
-            except Exception as exc:
-                fut.set_exception(exc)
-
-        try:
-            loop.call_soon_threadsafe(run)
-        except RuntimeError:
-            return CommandReply.failure(cmd.cmd, "the ground station loop is not running")
-        deadline = time.monotonic() + self.command_timeout_s
-        while True:
-            try:
-                result = fut.result(timeout=0.05)
-                break
-            except TimeoutError:
-                stopping = self._stop_commands.is_set() or self._stop.is_set()
-                if not stopping and time.monotonic() < deadline:
-                    continue
-                if fut.cancel():
-                    why = "shutting down" if stopping else f"busy for {self.command_timeout_s:g} s"
-                    return CommandReply.failure(cmd.cmd, f"not executed: the ground station is {why}")
-                if time.monotonic() > deadline + self.command_timeout_s:
-                    return CommandReply.failure(cmd.cmd, "timed out while executing")
-            except Exception as exc:
-                log.error("bus: on_command(%s) raised %s: %s", cmd.cmd, type(exc).__name__, exc)
-                return CommandReply.failure(cmd.cmd, f"internal error: {type(exc).__name__}: {exc}")
-        if not isinstance(result, CommandReply):
-            return CommandReply.failure(cmd.cmd, f"internal error: on_command returned "
-                                                 f"{type(result).__name__}, not a CommandReply")
-        return result
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    first = text[0] if text else type(exc).__name__
-    return first.split(" at /", 1)[0][:300]  # zenoh appends Rust source locations
-
-
-def _quietly(fn: Callable[[], Any]) -> None:
-    try:
-        fn()
-    except Exception as exc:  # undeclare/close/drop after the session went away
-        log.debug("bus: %s: %s", getattr(fn, "__name__", fn), exc)

@@ -11,8 +11,8 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
-from gcs.bus.core import zenoh_config
 from gcs.bus.settings import BusConfigError, check_endpoints, router_entries
+from gcs.bus.zutil import zenoh_config
 
 
 class RouterError(RuntimeError):
