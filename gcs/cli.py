@@ -260,6 +260,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulate a gain that fails the stability check on the visited topologies "
                         "(a diverging run is reported, exit 1)")
     r.set_defaults(func=_cmd_run)
+
+    from gcs import bus_cli, serve_cli  # the live subcommands: serve, compare, router, watch, cmd, drill
+
+    serve_cli.add_parsers(sub)
+    bus_cli.add_parsers(sub)
     return p
 
 

@@ -32,7 +32,7 @@ from gcs.service.config import build_serve_config
 from gcs.service.runner import LiveService, ServiceError
 from gcs.service.scenario import ScenarioPlan
 
-__all__ = ["add_compare_parser", "fleet_file_for", "run_compare"]
+__all__ = ["fleet_file_for", "run_compare"]
 
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
@@ -147,12 +147,3 @@ def run_compare(args: argparse.Namespace) -> int:
         print(f"{cfg.name}: SITL ACE {out['sitl_ace']:.3f}, offline ACE {out['offline_ace']:.3f} "
               f"(ratio {out['ratio']:.3f}) over {cfg.sim.window_s[0]:g}-{cfg.sim.window_s[1]:g} s")
     return 0
-
-
-def add_compare_parser(sub: Any) -> None:
-    p = sub.add_parser("compare", help="fly a scenario live on a loopback fleet and offline; compare ACE")
-    p.add_argument("scenario", metavar="SCENARIO.toml", help="a scenario file (gcs/scenarios/)")
-    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
-    p.add_argument("--keep", metavar="DIR", help="keep the fleet file, logs and tlog here")
-    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    p.set_defaults(func=run_compare)

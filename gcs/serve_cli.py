@@ -20,12 +20,11 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from gcs.links.fleet_link import FleetLinkError
-from gcs.service.config import ServeConfig, ServeConfigError, load_serve_config
-from gcs.service.runner import LiveService, ServiceError
-from protocol.link import SigningKeyError, load_key_file
+if TYPE_CHECKING:  # the service pulls in cvxpy: imported when a command runs, so `gcs --help` stays fast
+    from gcs.service.config import ServeConfig
+    from gcs.service.runner import LiveService
 
 __all__ = ["add_parsers", "main", "run_serve"]
 
@@ -91,6 +90,8 @@ def _tlog_path(cfg: ServeConfig) -> Path | None:
 def _check_duration(value: float | None) -> None:
     import math
 
+    from gcs.service.config import ServeConfigError
+
     if value is not None and not (math.isfinite(value) and value > 0):
         raise ServeConfigError(f"--duration must be a positive number of seconds, got {value}")
 
@@ -108,6 +109,11 @@ async def _run_with_signals(service: LiveService) -> int:
 
 
 def run_serve(args: argparse.Namespace) -> int:
+    from gcs.links.fleet_link import FleetLinkError
+    from gcs.service.config import ServeConfigError, load_serve_config
+    from gcs.service.runner import LiveService, ServiceError
+    from protocol.link import SigningKeyError, load_key_file
+
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
     try:
         _check_duration(args.duration)
@@ -144,9 +150,18 @@ def add_parsers(sub: Any) -> None:
     p = sub.add_parser("serve", help="the live ground station: fly the fleet in formation over MAVLink")
     add_serve_arguments(p)
     p.set_defaults(func=run_serve)
-    from gcs.compare import add_compare_parser
+    c = sub.add_parser("compare", help="fly a scenario live on a loopback fleet and offline; compare ACE")
+    c.add_argument("scenario", metavar="SCENARIO.toml", help="a scenario file (gcs/scenarios/)")
+    c.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    c.add_argument("--keep", metavar="DIR", help="keep the fleet file, logs and tlog here")
+    c.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    c.set_defaults(func=_run_compare)
 
-    add_compare_parser(sub)
+
+def _run_compare(args: argparse.Namespace) -> int:
+    from gcs.compare import run_compare
+
+    return run_compare(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
