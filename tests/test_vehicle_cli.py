@@ -91,6 +91,8 @@ def test_duration_stops_by_itself() -> None:
         ("outs = ['203.0.113.5:14550']\n", "outs"),
         ("count = [\n", "not valid TOML"),
         ("[telemetry]\nheartbeat_hz = -1\n", "telemetry.heartbeat_hz"),
+        ("count = 3\n[formation]\noffsets_ne_m = [[10.0, 10.0]]\n", "formation.offsets_ne_m"),
+        ("count = 2\n[formation]\noffsets_ne_m = [[nan, 0.0]]\n", "formation.offsets_ne_m"),
     ],
 )
 def test_bad_fleet_file_exits_2_naming_the_field(tmp_path: Path, toml: str, field: str) -> None:
@@ -157,3 +159,15 @@ def test_closed_stdout_does_not_stop_the_fleet() -> None:
     )
     assert "Traceback" not in proc.stderr and "BrokenPipeError" not in proc.stderr, proc.stderr
     assert "rc=0" in proc.stderr
+
+
+def test_fleet_file_offsets_place_the_followers() -> None:
+    """``formation.offsets_ne_m`` replaces the spacing preset: follower i starts at its (north, east)."""
+    from vehicle_sim.config import build_config
+    from vehicle_sim.fleet import Fleet
+
+    cfg = build_config({"count": 3, "base_port": 0,
+                        "formation": {"heading_deg": 90.0, "offsets_ne_m": [[-20.0, 5.0], [30.0, -40.0]]}})
+    states = [v.state for v in Fleet(cfg).vehicles]
+    got = [(round(s.north_m, 9), round(s.east_m, 9)) for s in states]
+    assert got == [(0.0, 0.0), (-20.0, 5.0), (30.0, -40.0)]

@@ -10,6 +10,7 @@ Addresses follow the project's network rule: binds and ``outs`` must be loopback
 from __future__ import annotations
 
 import ipaddress
+import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,6 +27,7 @@ from pydantic import (
 )
 
 from protocol import mavlink as mav
+from protocol.net import is_loopback_host, parse_host_port
 from vehicle_sim.params import ParamError, ParamStore
 
 __all__ = [
@@ -47,37 +49,6 @@ class ConfigError(ValueError):
 
 
 _Strict = ConfigDict(extra="forbid", frozen=True)
-
-
-def is_loopback_host(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def parse_host_port(text: str) -> tuple[str, int]:
-    """``"HOST:PORT"`` -> (IPv4 address, port); ``localhost`` -> 127.0.0.1. No DNS look-ups."""
-    host, sep, port_s = text.strip().rpartition(":")
-    if not sep or not host:
-        raise ValueError(f"expected HOST:PORT, got {text!r}")
-    if host == "localhost":
-        host = "127.0.0.1"
-    try:
-        addr = ipaddress.ip_address(host)
-    except ValueError as exc:
-        raise ValueError(f"host {host!r} must be an IPv4 address or 'localhost'") from exc
-    if addr.version != 4:
-        raise ValueError(f"host {host!r}: only IPv4 is supported")
-    try:
-        port = int(port_s)
-    except ValueError as exc:
-        raise ValueError(f"port {port_s!r} is not an integer") from exc
-    if not (1 <= port <= 65535):
-        raise ValueError(f"port {port} outside 1..65535")
-    return str(addr), port
 
 
 def _check_params(params: Mapping[str, float]) -> dict[str, float]:
@@ -119,6 +90,17 @@ class FormationConfig(BaseModel):
                                description="common start heading, deg clockwise from north (NED)")
     mode: str = Field("GUIDED", description="initial flight mode (ArduPlane name)")
     armed: bool = True
+    offsets_ne_m: list[tuple[float, float]] | None = Field(
+        None, description="start offsets of followers 1..count-1 from the leader, (north, east) m; "
+                          "replaces the spacing preset (e.g. a scenario's h_i plus its initial error)")
+
+    @field_validator("offsets_ne_m")
+    @classmethod
+    def _offsets_finite(cls, v: list[tuple[float, float]] | None) -> list[tuple[float, float]] | None:
+        for i, (n, e) in enumerate(v or ()):
+            if not (math.isfinite(n) and math.isfinite(e) and abs(n) <= 1.0e5 and abs(e) <= 1.0e5):
+                raise ValueError(f"offsets_ne_m[{i}] = ({n}, {e}) must be finite and within 100 km")
+        return v
 
     @field_validator("mode")
     @classmethod
@@ -258,6 +240,10 @@ class FleetConfig(BaseModel):
             if v.sysid in seen:
                 raise ValueError(f"vehicles[{i}].sysid {v.sysid} appears twice")
             seen.add(v.sysid)
+        offs = self.formation.offsets_ne_m
+        if offs is not None and len(offs) != self.count - 1:
+            raise ValueError(f"formation.offsets_ne_m has {len(offs)} entries; count {self.count} needs "
+                             f"{self.count - 1} (one per follower)")
         for i, f in enumerate(self.faults):
             if f.sysid > self.count:
                 raise ValueError(f"faults[{i}].sysid {f.sysid} > count {self.count}")

@@ -22,7 +22,7 @@ import json
 from typing import TYPE_CHECKING, Any
 
 from protocol import mavlink as mav
-from vehicle_sim.config import is_loopback_host
+from protocol.net import is_loopback_host
 from vehicle_sim.params import ParamError
 
 if TYPE_CHECKING:

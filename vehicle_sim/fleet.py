@@ -127,7 +127,8 @@ class Fleet:
     def _make_vehicles(self) -> list[SimVehicle]:
         cfg = self.config
         states = line_formation(cfg.count, spacing_m=cfg.formation.spacing_m,
-                                heading_deg=cfg.formation.heading_deg)
+                                heading_deg=cfg.formation.heading_deg,
+                                offsets_xz_m=cfg.formation.offsets_ne_m)
         vehicles = []
         mode = mav.mode_from_name(cfg.formation.mode)
         for i, state in enumerate(states, start=1):
