@@ -69,6 +69,8 @@ async def _live(cfg: ScenarioConfig, workdir: Path, say: Any) -> dict[str, Any]:
                     "lambda_interval": list(cfg.control.lambda_interval),
                     "h": [[float(r[0]), float(r[1])] for r in h], "do_gain": cfg.control.do_gain},
         "status": {"interval_s": 10.0},
+        "bus": {"enabled": False},
+        "security": {"event_log": None},
     })
     plan = ScenarioPlan.build(cfg, serve.fleet.sysids)
     service = LiveService(serve, scenario=plan, tlog_path=workdir / "compare.tlog", say=say)

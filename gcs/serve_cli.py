@@ -58,6 +58,16 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topology", choices=["full", "line"], help="start topology (default full)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of formation flight")
     p.add_argument("--report", metavar="FILE", help="write the run's figures (ticks, lateness, ACE) as JSON")
+    p.add_argument("--formation-id", metavar="ID", help="Zenoh keys formation/<ID>/... (default frftc)")
+    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                   help="zenoh listen endpoint (repeatable; default tcp/127.0.0.1:7447, none with "
+                        "--zenoh-connect)")
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                   help="join a zenoh router (gcs router), e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--zenoh-mode", choices=["peer", "client"], help="zenoh session mode (default peer)")
+    p.add_argument("--no-zenoh", action="store_true", help="no Zenoh bus (events go to the event log only)")
+    p.add_argument("--event-log", metavar="FILE", help="append every event here, JSONL "
+                   "(default logs/events.jsonl)")
     p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
@@ -65,7 +75,11 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     link: dict[str, Any] = {"listen": args.listen, "forward": args.forward, "tlog_dir": args.tlog_dir,
                             "signing_key": args.signing_key, "allow_remote": args.allow_remote}
     ov: dict[str, Any] = {"link": link, "fleet": {"reacquire": args.reacquire},
-                          "control": {"rate_hz": args.rate, "topology": args.topology}}
+                          "control": {"rate_hz": args.rate, "topology": args.topology},
+                          "formation_id": args.formation_id,
+                          "bus": {"listen": args.zenoh_listen, "connect": args.zenoh_connect,
+                                  "mode": args.zenoh_mode},
+                          "security": {"event_log": args.event_log}}
     return ov
 
 
@@ -78,6 +92,8 @@ def _post(cfg: ServeConfig, args: argparse.Namespace) -> ServeConfig:
         upd["tlog_dir"] = None
     if upd:
         cfg = cfg.model_copy(update={"link": cfg.link.model_copy(update=upd)})
+    if args.no_zenoh:
+        cfg = cfg.model_copy(update={"bus": cfg.bus.model_copy(update={"enabled": False})})
     return cfg
 
 

@@ -42,7 +42,9 @@ def probe() -> Iterator[Probe]:
 def _config(tmp_path: Path, offsets: dict[int, tuple[float, float]], extra: str = "") -> Path:
     rows = ", ".join(f"[{dn}, {de}]" for dn, de in offsets.values())
     f = tmp_path / "serve.toml"
-    f.write_text(f"[control]\nh = [{rows}]\n[security]\nenabled = false\n{extra}")
+    # no zenoh (parallel tests would share tcp/127.0.0.1:7447); the event log in the test's directory
+    f.write_text(f"[bus]\nenabled = false\n[control]\nh = [{rows}]\n[security]\nenabled = false\n"
+                 f"event_log = '{tmp_path / 'events.jsonl'}'\n{extra}")
     return f
 
 

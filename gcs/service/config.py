@@ -173,6 +173,27 @@ class SecuritySection(BaseModel):
                                   "null = no log")
 
 
+class BusSection(BaseModel):
+    """Eclipse Zenoh (gcs.bus): state, ACE, topology, links and events out; commands in."""
+
+    model_config = _Strict
+    enabled: bool = Field(True, description="publish on Zenoh (off: the event log only)")
+    mode: Literal["peer", "client"] = Field("peer", description="zenoh session mode")
+    listen: list[str] | None = Field(None, description="zenoh listen endpoints; default "
+                                     "tcp/127.0.0.1:7447, none when connect is given")
+    connect: list[str] = Field(default_factory=list, description="zenoh endpoints to join (a gcs router)")
+    state_hz: float = Field(10.0, gt=0.0, le=50.0, description="state/<sysid> rate, Hz")
+    ace_hz: float = Field(1.0, gt=0.0, le=50.0, description="ace rate, Hz (and on every decision)")
+    link_hz: float = Field(1.0, gt=0.0, le=50.0, description="link/<sysid> rate, Hz (and on change)")
+    topology_period_s: float = Field(5.0, gt=0.0, le=3600.0,
+                                     description="topology re-published this often (and on change), s")
+
+    def listen_endpoints(self) -> list[str]:
+        if self.listen is not None:
+            return list(self.listen)
+        return [] if self.connect else ["tcp/127.0.0.1:7447"]
+
+
 class StatusSection(BaseModel):
     model_config = _Strict
     interval_s: float = Field(5.0, gt=0.0, le=3600.0, description="status line period on stderr, s")
@@ -189,12 +210,20 @@ class ServeConfig(BaseModel):
     control: ControlSection = Field(default_factory=lambda: ControlSection.model_validate({}))
     status: StatusSection = Field(default_factory=lambda: StatusSection.model_validate({}))
     security: SecuritySection = Field(default_factory=lambda: SecuritySection.model_validate({}))
+    bus: BusSection = Field(default_factory=lambda: BusSection.model_validate({}))
 
     @model_validator(mode="after")
     def _consistent(self) -> ServeConfig:
         n = len(self.fleet.followers)
         if self.control.h is not None and len(self.control.h) != n:
             raise ValueError(f"control.h has {len(self.control.h)} offsets for {n} followers")
+        from gcs.bus.settings import BusConfigError, check_endpoints  # the network rule for zenoh
+
+        for name, eps in (("bus.listen", self.bus.listen_endpoints()), ("bus.connect", self.bus.connect)):
+            try:
+                check_endpoints(eps, "zenoh", self.link.allow_remote)
+            except BusConfigError as exc:
+                raise ValueError(f"{name}: {exc}") from None
         return self
 
 
@@ -209,7 +238,8 @@ def format_errors(exc: ValidationError, source: str) -> str:
     lines = []
     for err in exc.errors():
         msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
-        lines.append(f"{source}: {_loc(tuple(err.get('loc', ())))}: {msg}")
+        loc = tuple(err.get("loc", ()))
+        lines.append(f"{source}: {_loc(loc)}: {msg}" if loc else f"{source}: {msg}")
     return "\n".join(lines)
 
 

@@ -29,7 +29,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,6 +41,9 @@ from gcs.service.recorder import RunRecorder
 from gcs.service.requests import MessageWaiter, RequestError, arm, set_message_interval, set_mode, set_param
 from gcs.service.scenario import InjectFault, InjectSaturation, ScenarioPlan, SetParam, SetTopology
 from gcs.service.security_driver import SecurityDriver
+
+if TYPE_CHECKING:
+    from gcs.service.bus_bridge import BusBridge
 from protocol import ardupilot, sim_params
 from protocol.link import DeadlineScheduler
 from protocol.mavlink import mavlink2
@@ -125,7 +128,7 @@ class LiveService:
             sysids, offsets_ne_m=ctl.offsets_ne_m(len(sysids) - 1), topology=start_top,
             omega_rad_s=ctl.omega_rad_s, radius_m=ctl.radius_m, rate_hz=ctl.rate_hz,
             lambda_interval=ctl.lambda_interval, setpoint_mode=ctl.setpoint_mode, do_gain=ctl.do_gain,
-            link_timeout_s=lk.link_timeout_s,
+            link_timeout_s=lk.link_timeout_s, ace_window_s=cfg.security.ace_window_s,
         )
         self.stats = TickStats()
         self.recorder = RunRecorder(len(sysids))
@@ -139,16 +142,20 @@ class LiveService:
         self.security: SecurityDriver | None = None
         if cfg.security.enabled and scenario is None:
             self.security = SecurityDriver(cfg, self.loop, self.link.views, set_mode=self._command_mode,
-                                           spawn=self._spawn, on_decision=self._on_decision, clock=clock)
+                                           spawn=self.spawn, on_decision=self._on_decision, clock=clock)
         self.decision_sinks: list[Callable[[Any], None]] = []
         self.link_sinks: list[Callable[[int, str, float], None]] = []
+        self.bridge: BusBridge | None = None
+        self._t_open: float | None = None
 
     # ------------------------------------------------------------------------------- run
     async def run(self, stop: asyncio.Event | None = None,
                   on_ready: Callable[[LiveService], None] | None = None) -> int:
         stop = stop if stop is not None else asyncio.Event()
         await self.link.open()
+        self._t_open = self.clock()
         try:
+            self._open_bridge()
             host, port = self.link.local_addr
             fwd = self.cfg.link.forward
             self.say(f"gcs: listening udp {host}:{port} for vehicles {self.cfg.fleet.sysids}"
@@ -170,8 +177,59 @@ class LiveService:
             self._stopping = True
             for task in list(self._background):
                 task.cancel()
-            self.link.close()
+            try:
+                if self.bridge is not None:
+                    await asyncio.to_thread(self.bridge.close)  # the bus flushes events, then closes
+            finally:
+                self.link.close()
         return 0
+
+    def _open_bridge(self) -> None:
+        """The Zenoh bus (unless ``bus.enabled`` is off) and the event log, wired as tick hook and
+        decision and link sinks."""
+        from gcs.eventlog import EventLog
+        from gcs.service.bus_bridge import BusBridge
+
+        cfg = self.cfg
+        log_path = cfg.security.event_log
+        event_log = EventLog(log_path) if log_path else None
+        bus = None
+        if cfg.bus.enabled:
+            from gcs.bus import Bus
+
+            bus = Bus(cfg.formation_id, listen=cfg.bus.listen_endpoints(), connect=cfg.bus.connect,
+                      mode=cfg.bus.mode, allow_remote=cfg.link.allow_remote, event_log=event_log)
+        self.bridge = bridge = BusBridge(self, bus, event_log, wall_clock=self.wall_clock)
+        bridge.start(asyncio.get_running_loop())
+        self.hooks.append(bridge.on_tick)
+        self.decision_sinks.append(bridge.on_decision)
+        self.link_sinks.append(bridge.on_link)
+        if bus is not None:
+            self.say(f"gcs: zenoh {cfg.bus.mode}: " + bus.settings.describe()
+                     + f", keys formation/{cfg.formation_id}/**")
+
+    def service_time_s(self, t_mono_s: float | None = None) -> float:
+        """Formation time of clock time ``t_mono_s`` (default now): s since the formation's first
+        tick; 0 before the formation has started."""
+        if self.t0_mono is None:
+            return 0.0
+        return (self.clock() if t_mono_s is None else t_mono_s) - self.t0_mono
+
+    def vehicle_time_s(self, sysid: int) -> float:
+        """Vehicle ``sysid``'s own clock now (its time_boot, s); 0 when it has sent no position yet."""
+        off = self.link.views[sysid].time_offset_s
+        return 0.0 if off is None else max(0.0, self.clock() + off)
+
+    async def write_params(self, sysid: int, writes: list[tuple[str, float]]) -> tuple[bool, str | None]:
+        """PARAM_SET each write in order, each acknowledged by its PARAM_VALUE; (ok, error)."""
+        try:
+            for name, value in writes:
+                await set_param(self.link, self.waiter, sysid, name, value)
+        except RequestError as exc:
+            return False, str(exc)
+        self.say(f"gcs t={self.service_time_s():.2f}s: vehicle {sysid}: "
+                 + ", ".join(f"{n}={v:g}" for n, v in writes))
+        return True, None
 
     async def _stop_waiter(self, stop: asyncio.Event) -> None:
         await stop.wait()
@@ -218,7 +276,7 @@ class LiveService:
             for s in views:
                 if s not in missing and s not in requested:
                     requested.add(s)
-                    self._spawn(self._ask_stream(s))
+                    self.spawn(self._ask_stream(s))
             not_guided = [s for s, v in views.items()
                           if s not in missing and v.mode != ardupilot.PlaneMode.GUIDED]
             if not missing and not not_guided:
@@ -243,8 +301,10 @@ class LiveService:
                 raise ServiceError(f"start-up timed out after {cfg.fleet.startup_timeout_s:g} s: "
                                    + "; ".join(parts))
             await asyncio.sleep(0.05)
-        self.say(f"gcs: {len(views)} vehicles acquired in GUIDED: "
-                 + ", ".join(f"{s}@{v.addr[0]}:{v.addr[1]}" for s, v in views.items() if v.addr))
+        where = ", ".join(f"{s}@{v.addr[0]}:{v.addr[1]}" for s, v in views.items() if v.addr)
+        self.say(f"gcs: {len(views)} vehicles acquired in GUIDED: {where}")
+        if self.bridge is not None:
+            self.bridge.service_event("vehicle_acquired", f"{len(views)} vehicles in GUIDED: {where}")
 
     async def _ask_stream(self, sysid: int) -> None:
         try:
@@ -264,7 +324,8 @@ class LiveService:
         except RequestError as exc:
             self.say(f"gcs: vehicle {sysid}: {exc}")
 
-    def _spawn(self, coro: Any) -> None:
+    def spawn(self, coro: Any) -> None:
+        """Run ``coro`` in the background (cancelled at shutdown)."""
         task = asyncio.create_task(coro)
         self._background.add(task)
         task.add_done_callback(self._background.discard)
@@ -348,11 +409,11 @@ class LiveService:
                          f"{np.round(act.topology.eigenvalues(), 3).tolist()}")
             elif isinstance(act, InjectFault):
                 origin = self._vehicle_time_at_start(act.sysid)
-                self._spawn(self._write_params(act.sysid, sim_params.fault_params(act.fault, origin), t_s))
+                self.spawn(self._write_params(act.sysid, sim_params.fault_params(act.fault, origin), t_s))
             elif isinstance(act, InjectSaturation):
-                self._spawn(self._write_params(act.sysid, sim_params.saturation_params(act.saturation), t_s))
+                self.spawn(self._write_params(act.sysid, sim_params.saturation_params(act.saturation), t_s))
             elif isinstance(act, SetParam):
-                self._spawn(self._write_params(act.sysid, [(act.name, act.value)], t_s))
+                self.spawn(self._write_params(act.sysid, [(act.name, act.value)], t_s))
 
     def _vehicle_time_at_start(self, sysid: int) -> float:
         off = self.link.views[sysid].time_offset_s
@@ -361,12 +422,9 @@ class LiveService:
         return self.t0_mono + off
 
     async def _write_params(self, sysid: int, writes: list[tuple[str, float]], t_s: float) -> None:
-        try:
-            for name, value in writes:
-                await set_param(self.link, self.waiter, sysid, name, value)
-            self.say(f"gcs t={t_s:.2f}s: vehicle {sysid}: " + ", ".join(f"{n}={v:g}" for n, v in writes))
-        except RequestError as exc:
-            self.say(f"gcs t={t_s:.2f}s: {exc}")
+        ok, err = await self.write_params(sysid, writes)
+        if not ok:
+            self.say(f"gcs t={t_s:.2f}s: {err}")
 
     # ------------------------------------------------------------------------------ results
     def result(self) -> dict[str, Any]:
