@@ -261,10 +261,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "(a diverging run is reported, exit 1)")
     r.set_defaults(func=_cmd_run)
 
-    from gcs import bus_cli, serve_cli  # the live subcommands: serve, compare, router, watch, cmd, drill
+    from gcs import (  # the live subcommands: serve, compare, router, watch, cmd, drill
+        bus_cli,
+        demo,
+        serve_cli,
+    )
 
     serve_cli.add_parsers(sub)
     bus_cli.add_parsers(sub)
+    demo.add_demo_parser(sub)
     return p
 
 

@@ -99,6 +99,8 @@ class FormationController:
         dt_s: float,
         do_gain: float = 2.0,
         setpoint_mode: SetpointMode = "reference",
+        leash_m: float | None = 15.0,
+        leash_mps: float = 10.0,
     ) -> None:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
@@ -117,6 +119,11 @@ class FormationController:
         self.A1 = check_matrix("A1", A1, (2, 2))
         self.do_gain = float(do_gain)
         self.setpoint_mode: SetpointMode = setpoint_mode
+        if leash_m is not None and not (leash_m > 0 and leash_mps > 0):
+            raise ValueError(f"leash_m and leash_mps must be > 0, got {leash_m}, {leash_mps}")
+        self.leash_m = None if leash_m is None else float(leash_m)
+        self.leash_mps = float(leash_mps)
+        self.leashed = 0  # follower-ticks on which the leash pulled a reference model back
         self.out = OutputMap.from_plant(plant)
         self.observer = DiscreteObserver.from_plant(plant, L, dt_s)
         self.observer_gain = check_matrix("L", L, (n, np.asarray(plant.C).shape[0]))
@@ -207,9 +214,35 @@ class FormationController:
         self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
         self.xref[0] = self.X @ (self.EA @ v)
         self.xhat = self._observe(self.xhat, u, y, ok)
+        if self.leash_m is not None:
+            self._leash(ok)
         self.vhat, self.v = self.dobs.step(self.vhat, v)
         self.k += 1
         return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot)
+
+    def _leash(self, ok: F64) -> None:
+        """Anti-windup of the reference models: a follower's reference never leads its estimated state
+        by more than ``leash_m`` in position or ``leash_mps`` in velocity.
+
+        Inside the leash (every small-error flight: the tracking errors are centimetres) this does
+        nothing and the loop is the linear cascade of the README. A vehicle far from its slot (one that
+        rejoins 100 m behind) cannot follow the law's linear response: its airspeed and bank are
+        bounded. Without the leash its reference model runs away under the large ``u``, the vehicle
+        chases it at full speed and overshoots by as much again (a limit cycle of +-130 m was
+        measured); with it the reference stays where the vehicle can follow."""
+        out = self.out
+        xr, xh = self.xref[1:], self.xhat[1:]
+        pr, ph = out.position(xr), out.position(xh)
+        vr, vh = out.velocity(xr), out.velocity(xh)
+        dp, dv = pr - ph, vr - vh
+        np_, nv = np.hypot(dp[:, 0], dp[:, 1]), np.hypot(dv[:, 0], dv[:, 1])
+        far = ((np_ > self.leash_m) | (nv > self.leash_mps)) & np.asarray(ok[1:], dtype=bool)
+        if not far.any():
+            return
+        sp = np.minimum(1.0, self.leash_m / np.maximum(np_[far], 1e-12))[:, None]
+        sv = np.minimum(1.0, self.leash_mps / np.maximum(nv[far], 1e-12))[:, None]
+        xr[far] = out.state(ph[far] + dp[far] * sp, vh[far] + dv[far] * sv)
+        self.leashed += int(far.sum())
 
     def _observe(self, xhat: F64, u: F64, y: F64, ok: F64) -> F64:
         corrected = self.observer.step(xhat, u, y)

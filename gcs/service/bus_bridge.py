@@ -109,7 +109,8 @@ class BusBridge:
         self.events: deque[EventMsg] = deque(maxlen=max_events)
         self.link_losses: list[LinkLossRecord] = []
         self._drill_cuts: dict[int, float] = {}  # sysid -> service time the timed cut was acknowledged
-        self.ace_timeline: list[tuple[float, float]] = []  # (t_s, ACE) at ace_hz
+        #: (t_s, ACE over every vehicle, ACE over the vehicles in the graph (the schema's)) at ace_hz
+        self.ace_timeline: list[tuple[float, float, float | None]] = []
         self.log_errors = 0
 
     # ------------------------------------------------------------------------------ life cycle
@@ -168,7 +169,9 @@ class BusBridge:
         k = snap.k
         bus = self.bus
         if k % r.every_ace == 0:
-            self.ace_timeline.append((snap.t_s, float(snap.ace)))
+            sec = self.svc.security
+            graph_ace = sec.schema.ace if sec is not None else None
+            self.ace_timeline.append((snap.t_s, float(snap.ace), graph_ace))
         if bus is None:
             return
         if k % r.every_state == 0:

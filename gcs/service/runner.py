@@ -272,7 +272,10 @@ class LiveService:
         told: set[tuple[int, int]] = set()
         requested: set[int] = set()
         while True:
-            missing = [s for s, v in views.items() if v.heartbeats == 0 or v.sample is None]
+            # heard, a position, and the link layer's verdict up (its hysteresis passed): the first
+            # tick must not see a vehicle that is still coming up as a lost one
+            missing = [s for s, v in views.items()
+                       if v.heartbeats == 0 or v.sample is None or not v.liveness.up]
             for s in views:
                 if s not in missing and s not in requested:
                     requested.add(s)
