@@ -12,7 +12,7 @@ SHELL       := /bin/bash
 # (about 90 s) without pages of "Requirement already satisfied".
 PIP_LOG := { grep -E --line-buffered '^(Collecting|Successfully installed|ERROR)' || true; }
 
-.PHONY: demo test bench lint clean
+.PHONY: demo table3 test bench lint clean
 
 # Editable install (a .pth file, see pyproject.toml): `.venv/bin/gcs` runs the working tree, so
 # edits take effect without re-running make; the stamp only tracks pyproject.toml's dependencies.
@@ -30,7 +30,12 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 	@echo "[make] $(VENV) is ready"
 
+# The live drill: 5 vehicles + gcs serve + Zenoh, link loss (Fig. 13) and failure (Fig. 14); < 2 min.
 demo: $(STAMP)
+	$(VENV)/bin/gcs demo --out demo-out
+
+# The offline reproduction of Table 3 and Figs. 5-14.
+table3: $(STAMP)
 	$(VENV)/bin/gcs offline table3 --out $(OUT)/table3
 
 test: $(STAMP)
@@ -46,4 +51,4 @@ lint: $(STAMP)
 	$(VENV)/bin/mypy gcs vehicle_sim protocol
 
 clean:
-	rm -rf $(VENV) $(OUT) bench.json .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(OUT) demo-out bench.json .pytest_cache .mypy_cache .ruff_cache

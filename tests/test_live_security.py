@@ -50,7 +50,8 @@ def test_demo_link_loss_rewire_rejoin_then_failure_isolation(tmp_path: Path, pro
     probe = ZenohProbe(ep, "formation/demo/event").wait_ready()
     procs.append(probe)
     demo.wait_line(r"^== gcs demo: summary ==", 150.0)
-    assert demo.stop(timeout=30.0) == 0, demo.text()
+    rc = demo.proc.wait(60.0)  # it ends by itself (the figures are written after the summary)
+    assert rc == 0, demo.text()
     end = probe.stop()
     report = json.loads((out / "report.json").read_text())
     failed = {k: v for k, v in report["checks"].items() if not v["ok"]}
