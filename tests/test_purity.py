@@ -17,7 +17,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PURE_FILES = sorted(
     [
         *ROOT.glob("gcs/control/*.py"),
+        *ROOT.glob("gcs/security/*.py"),
         ROOT / "protocol" / "faults.py",
+        ROOT / "protocol" / "sim_params.py",
         ROOT / "protocol" / "ardupilot.py",
         *(ROOT / "vehicle_sim" / f"{m}.py" for m in ("dynamics", "autopilot", "faults", "params", "vehicle")),
     ]
@@ -25,7 +27,9 @@ PURE_FILES = sorted(
 ALLOWED_THIRD_PARTY = {"numpy", "scipy", "cvxpy"}
 ALLOWED_FIRST_PARTY = {
     "gcs.control",
+    "gcs.security",
     "protocol.faults",
+    "protocol.sim_params",
     "protocol.ardupilot",
     *(f"vehicle_sim.{m}" for m in ("dynamics", "autopilot", "faults", "params", "vehicle")),
 }
