@@ -166,7 +166,8 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 
 def _finite(v: Vec3 | None) -> bool:
-    return v is not None and len(v) >= 2 and all(math.isfinite(float(c)) for c in v[:2])
+    """A vector that can be flown: present, with every component finite (one NaN and it is ignored)."""
+    return v is not None and len(v) >= 2 and all(math.isfinite(float(c)) for c in v)
 
 
 class Autopilot:
@@ -235,7 +236,9 @@ class Autopilot:
         assert sp.pos_ned_m is not None or sp.vel_ned_mps is not None
         pos = (float(sp.pos_ned_m[0]), float(sp.pos_ned_m[1])) if has_pos and sp.pos_ned_m else None
         vel = (float(sp.vel_ned_mps[0]), float(sp.vel_ned_mps[1])) if has_vel and sp.vel_ned_mps else None
-        self.setpoint = sp
+        # what is flown: a vector that is not used is recorded as ignored (POSITION_TARGET_LOCAL_NED)
+        self.setpoint = Setpoint(sp.pos_ned_m if has_pos else None, sp.vel_ned_mps if has_vel else None,
+                                 sp.acc_ned_mps2 if has_acc else None, sp.yaw_rad)
         if vel is None or (pos is not None and math.hypot(*vel) < HOVER_SPEED_MPS):
             # position target: loiter there, no timeout
             assert pos is not None

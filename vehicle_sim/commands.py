@@ -2,9 +2,14 @@
 
 Every command gets a COMMAND_ACK (to the sender, ``target_system``/``component`` = its ids) and then
 the handler's follow-up messages; a command not in :data:`COMMANDS` is answered
-MAV_RESULT_UNSUPPORTED. A handler that raises sends nothing (the dispatcher counts a handler
-error and survives). The seven parameters arrive as floats; COMMAND_INT's x/y (param5/6) are its
+MAV_RESULT_UNSUPPORTED. The seven parameters arrive as floats; COMMAND_INT's x/y (param5/6) are its
 int32 fields and ``frame`` its coordinate frame (None for COMMAND_LONG).
+
+Input checks (one rule for every handler): a parameter a handler reads as an integer goes through
+:func:`as_int` -- NaN, +-inf or a value outside the integer's range raises :class:`Denied` -- and a
+latitude/longitude through :func:`lat_lon_deg` (outside +-90 / +-180 deg: :class:`Denied`);
+:func:`run_command` answers a :class:`Denied` with MAV_RESULT_DENIED. A handler that raises anything
+else is answered MAV_RESULT_FAILED and the error is counted (``handler_errors``) and logged by the link.
 
 | command | result |
 |---|---|
@@ -13,6 +18,8 @@ int32 fields and ``frame`` its coordinate frame (None for COMMAND_LONG).
 | NAV_RETURN_TO_LAUNCH, NAV_LOITER_UNLIM | RTL, LOITER |
 | DO_REPOSITION | guided loiter at a position (:func:`_reposition`) |
 | DO_CHANGE_SPEED | param2 m/s within AIRSPEED_MIN..MAX (< 0: no change, accepted) |
+| DO_SET_HOME | param1 1: here; 0: param5/6 lat/lon, param7 alt; HOME_POSITION to every channel |
+| GET_HOME_POSITION | ACCEPTED, then HOME_POSITION and GPS_GLOBAL_ORIGIN (as ArduPilot) |
 | SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL | per channel; producible streams only (vehicle_sim.streams) |
 | REQUEST_MESSAGE | one message of a producible stream now (FAILED when it has nothing to send) |
 | REQUEST_AUTOPILOT_CAPABILITIES | AUTOPILOT_VERSION |
@@ -33,13 +40,51 @@ from vehicle_sim import streams
 if TYPE_CHECKING:
     from vehicle_sim.link import VehicleLink
 
-__all__ = ["COMMANDS", "CommandParams", "Outcome", "ack", "on_command_int", "on_command_long", "run_command",
-           "set_mode_result"]
+__all__ = ["COMMANDS", "CommandParams", "Denied", "Outcome", "ack", "as_int", "home_messages", "lat_lon_deg",
+           "on_command_int", "on_command_long", "run_command", "set_mode_result"]
 
-_INT32_MAX = 2**31 - 1
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+UINT32_MAX = 2**32 - 1
+#: MAVLink 2 message ids are 24-bit.
+MSGID_MAX = 2**24 - 1
+#: DO_SET_HOME farther than this from the local origin is refused (ArduPilot refuses a home far from
+#: its EKF origin too; 50 km keeps the flat-earth conversion of protocol.ardupilot well inside 0.1 %).
+HOME_MAX_DISTANCE_M = 50_000.0
 
 #: param1..param7 (COMMAND_INT: param1..4, x, y, z).
 CommandParams = tuple[float, float, float, float, float, float, float]
+
+
+class Denied(ValueError):
+    """A command parameter the vehicle cannot use: :func:`run_command` answers MAV_RESULT_DENIED."""
+
+
+def as_int(value: float, lo: int = INT32_MIN, hi: int = INT32_MAX, nan: int | None = None) -> int:
+    """A float command parameter as the integer a C autopilot would cast it to (truncated toward 0).
+
+    :class:`Denied` for +-inf, for NaN (unless ``nan`` gives the value MAVLink's "unset" NaN stands
+    for) and for a value outside ``[lo, hi]`` -- the one check every float-to-int conversion of the
+    command table goes through (``int(nan)`` raises ValueError, ``int(inf)`` OverflowError)."""
+    v = float(value)
+    if v != v:  # NaN
+        if nan is None:
+            raise Denied("parameter is NaN")
+        return nan
+    if v in (math.inf, -math.inf):
+        raise Denied(f"parameter is {v}")
+    i = int(v)
+    if not lo <= i <= hi:
+        raise Denied(f"parameter {v:g} outside [{lo}, {hi}]")
+    return i
+
+
+def lat_lon_deg(lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    """(lat, lon) in degrees when both are finite and within +-90 / +-180 deg; :class:`Denied` otherwise
+    (ArduPilot's ``check_latlng``)."""
+    if not (math.isfinite(lat_deg) and math.isfinite(lon_deg)
+            and -90.0 <= lat_deg <= 90.0 and -180.0 <= lon_deg <= 180.0):
+        raise Denied(f"latitude/longitude {lat_deg:g}/{lon_deg:g} deg out of range")
+    return float(lat_deg), float(lon_deg)
 
 
 @dataclass(frozen=True)
@@ -68,6 +113,15 @@ def set_mode_result(link: VehicleLink, mode: int, t: float) -> int:
     return ml.MAV_RESULT_ACCEPTED if link.vehicle.set_mode(m, t) else ml.MAV_RESULT_FAILED
 
 
+def home_messages(link: VehicleLink) -> list[ml.MAVLink_message]:
+    """HOME_POSITION and GPS_GLOBAL_ORIGIN, what ArduPilot sends when home is set or asked for."""
+    tel = link.vehicle.telemetry()
+    out: list[ml.MAVLink_message] = []
+    for mid in (ml.MAVLINK_MSG_ID_HOME_POSITION, ml.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN):
+        out += streams.messages(streams.STREAMS_BY_ID[mid], link, tel)
+    return out
+
+
 # ------------------------------------------------------------------------------------ handlers
 
 
@@ -78,8 +132,10 @@ def _arm_disarm(link: VehicleLink, ch: Channel, t: float, p: CommandParams, fram
 
 
 def _do_set_mode(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
-    if int(p[0]) & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and math.isfinite(p[1]):
-        return Outcome(set_mode_result(link, int(p[1]), t))
+    """param1 MAV_MODE flags (uint8), param2 the custom mode (uint32)."""
+    base, custom = as_int(p[0], 0, 255), as_int(p[1], 0, UINT32_MAX)
+    if base & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return Outcome(set_mode_result(link, custom, t))
     return Outcome(ml.MAV_RESULT_DENIED)
 
 
@@ -106,9 +162,7 @@ def _change_speed(link: VehicleLink, ch: Channel, t: float, p: CommandParams, fr
 def _set_message_interval(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
                           frame: int | None) -> Outcome:
     """param1 message id, param2 interval in us: 0 = default, < 0 = off; restarts the stream now."""
-    if not (math.isfinite(p[0]) and math.isfinite(p[1])):
-        return Outcome(ml.MAV_RESULT_DENIED)
-    mid, us = int(p[0]), int(p[1])
+    mid, us = as_int(p[0], 0, MSGID_MAX), as_int(p[1])
     if mid not in streams.STREAMS_BY_ID:
         return Outcome(ml.MAV_RESULT_DENIED)
     link.schedule.set_interval(ch, mid, None if us == 0 else math.inf if us < 0 else us * 1e-6, t)
@@ -118,19 +172,18 @@ def _set_message_interval(link: VehicleLink, ch: Channel, t: float, p: CommandPa
 def _get_message_interval(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
                           frame: int | None) -> Outcome:
     """MESSAGE_INTERVAL: the interval in us on this channel, -1 = off, 0 = not producible."""
-    mid = int(p[0]) if math.isfinite(p[0]) else -1
+    mid = as_int(p[0], 0, 0xFFFF)  # MESSAGE_INTERVAL.message_id is a uint16
     if mid in streams.STREAMS_BY_ID:
         iv = link.schedule.interval(ch, mid)
         us = -1 if math.isinf(iv) else round(iv * 1e6)
     else:
         us = 0
-    return Outcome(ml.MAV_RESULT_ACCEPTED, (ml.MAVLink_message_interval_message(mid & 0xFFFF, us),))
+    return Outcome(ml.MAV_RESULT_ACCEPTED, (ml.MAVLink_message_interval_message(mid, us),))
 
 
 def _request_message(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
                      frame: int | None) -> Outcome:
-    mid = int(p[0]) if math.isfinite(p[0]) else -1
-    stream = streams.STREAMS_BY_ID.get(mid)
+    stream = streams.STREAMS_BY_ID.get(as_int(p[0], 0, MSGID_MAX))
     if stream is None:
         return Outcome(ml.MAV_RESULT_UNSUPPORTED)
     msgs = streams.messages(stream, link, link.vehicle.telemetry())
@@ -142,53 +195,88 @@ def _request_autopilot_capabilities(link: VehicleLink, ch: Channel, t: float, p:
     return Outcome(ml.MAV_RESULT_ACCEPTED, (streams.autopilot_version(link),))
 
 
-def _reposition(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
-    """Guided loiter at (param5, param6) -- COMMAND_LONG: degrees (degE7 tolerated), altitude
-    relative to home; COMMAND_INT: degE7 in a GLOBAL(_RELATIVE_ALT)(_INT) frame, INT32_MAX or 0/0 =
-    the current position -- with param1 > 0 a new cruise speed and param2's
-    MAV_DO_REPOSITION_FLAGS_CHANGE_MODE a switch to GUIDED first."""
-    speed, flags = p[0], p[1]
-    vehicle, home = link.vehicle, link.home
-    tel = vehicle.telemetry()
-    cur_n, cur_e = float(tel.pos_ned_m[0]), float(tel.pos_ned_m[1])
-    x, y, z = p[4], p[5], p[6]
-    lat: float | None
-    lon: float | None
+def _get_home_position(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
+                       frame: int | None) -> Outcome:
+    """MAV_CMD_GET_HOME_POSITION (MAVProxy, QGC): home is always set here (at boot)."""
+    return Outcome(ml.MAV_RESULT_ACCEPTED, tuple(home_messages(link)))
+
+
+def _global_frame(frame: int | None) -> bool:
+    """True: the altitude is relative to home; False: AMSL. COMMAND_LONG (None): relative.
+    :class:`Denied` for a frame that is not global."""
+    if frame is None or frame in (ml.MAV_FRAME_GLOBAL_RELATIVE_ALT, ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+        return True
+    if frame in (ml.MAV_FRAME_GLOBAL, ml.MAV_FRAME_GLOBAL_INT):
+        return False
+    raise Denied(f"frame {frame} is not a global frame")
+
+
+def _location(p: CommandParams, frame: int | None) -> tuple[float, float] | None:
+    """(lat, lon) deg from param5/6: COMMAND_LONG degrees (NaN = none given), COMMAND_INT degE7
+    (INT32_MAX or 0/0 = none given); None = none given; :class:`Denied` when out of range."""
+    x, y = p[4], p[5]
     if frame is None:
-        if not (math.isfinite(x) and math.isfinite(y)):
-            lat = lon = None
-        else:
-            lat = x * 1e-7 if abs(x) > 90.0 else x
-            lon = y * 1e-7 if abs(y) > 180.0 else y
-        relative = True
+        if math.isnan(x) or math.isnan(y):
+            return None
+        return lat_lon_deg(x, y)
+    xi, yi = as_int(x), as_int(y)
+    if xi == INT32_MAX or yi == INT32_MAX or (xi == 0 and yi == 0):
+        return None
+    return lat_lon_deg(mav.e7_to_deg(xi), mav.e7_to_deg(yi))
+
+
+def _reposition(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
+    """Guided loiter at (param5, param6) -- COMMAND_LONG: degrees, altitude relative to home;
+    COMMAND_INT: degE7 in a GLOBAL(_RELATIVE_ALT)(_INT) frame; none given = the current position
+    (see :func:`_location`; out of range: DENIED, as ArduPilot's ``check_latlng``) -- with param1 > 0
+    a new cruise speed and param2's MAV_DO_REPOSITION_FLAGS_CHANGE_MODE a switch to GUIDED first."""
+    speed, flags = p[0], as_int(p[1], 0, UINT32_MAX, nan=0)
+    vehicle, home = link.vehicle, link.home
+    relative = _global_frame(frame)
+    loc = _location(p, frame)
+    if loc is not None:
+        n, e, _ = mav.global_to_ned(home, loc[0], loc[1], None)
     else:
-        if frame in (ml.MAV_FRAME_GLOBAL, ml.MAV_FRAME_GLOBAL_INT):
-            relative = False
-        elif frame in (ml.MAV_FRAME_GLOBAL_RELATIVE_ALT, ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            relative = True
-        else:
-            return Outcome(ml.MAV_RESULT_DENIED)
-        if int(x) == _INT32_MAX or int(y) == _INT32_MAX or (x == 0 and y == 0):
-            lat = lon = None
-        else:
-            lat, lon = mav.e7_to_deg(int(x)), mav.e7_to_deg(int(y))
-    if lat is not None and lon is not None:
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            return Outcome(ml.MAV_RESULT_DENIED)
-        n, e, _ = mav.global_to_ned(home, lat, lon, None)
-    else:
-        n, e = cur_n, cur_e
+        tel = vehicle.telemetry()
+        n, e = float(tel.pos_ned_m[0]), float(tel.pos_ned_m[1])
+    z = p[6]
     alt: float | None = None
     if math.isfinite(z):
         alt = float(z) if relative else float(z) - home.alt_m
     if math.isfinite(speed) and speed > 0 and not vehicle.change_speed(speed):
         return Outcome(ml.MAV_RESULT_DENIED)
-    if (int(flags) if math.isfinite(flags) else 0) & ml.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE \
+    if flags & ml.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE \
             and int(vehicle.mode) != mav.PlaneMode.GUIDED \
             and not vehicle.set_mode(mav.PlaneMode.GUIDED, t):
         return Outcome(ml.MAV_RESULT_FAILED)
     ok = vehicle.reposition(n, e, alt, t)
     return Outcome(ml.MAV_RESULT_ACCEPTED if ok else ml.MAV_RESULT_FAILED)
+
+
+def _do_set_home(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
+    """MAV_CMD_DO_SET_HOME as ArduPilot: param1 1 (or no location given) = the current position;
+    param1 0 = param5/6 lat/lon and param7 altitude (COMMAND_LONG: AMSL; COMMAND_INT: its frame;
+    NaN = the origin's altitude). The RTL target moves there; HOME_POSITION goes to every channel.
+    DENIED: param1 other than 0/1, location out of range; FAILED: farther than HOME_MAX_DISTANCE_M."""
+    vehicle, home = link.vehicle, link.home
+    use_current = as_int(p[0], 0, 1)
+    relative = _global_frame(frame) if frame is not None else False
+    loc = _location(p, frame)
+    if use_current or loc is None:
+        tel = vehicle.telemetry()
+        n, e, d = (float(c) for c in tel.pos_ned_m)
+    else:
+        n, e, _ = mav.global_to_ned(home, loc[0], loc[1], None)
+        z = p[6]
+        if not math.isfinite(z):
+            d = 0.0
+        elif relative:
+            d = float(vehicle.home_ned_m[2]) - float(z)
+        else:
+            d = home.alt_m - float(z)
+    if math.hypot(n, e) > HOME_MAX_DISTANCE_M:
+        return Outcome(ml.MAV_RESULT_FAILED)
+    return Outcome(ml.MAV_RESULT_ACCEPTED if vehicle.set_home((n, e, d), t) else ml.MAV_RESULT_FAILED)
 
 
 #: MAV_CMD -> handler.
@@ -199,6 +287,8 @@ COMMANDS: dict[int, CommandHandler] = {
     ml.MAV_CMD_NAV_LOITER_UNLIM: _loiter_unlim,
     ml.MAV_CMD_DO_REPOSITION: _reposition,
     ml.MAV_CMD_DO_CHANGE_SPEED: _change_speed,
+    ml.MAV_CMD_DO_SET_HOME: _do_set_home,
+    ml.MAV_CMD_GET_HOME_POSITION: _get_home_position,
     ml.MAV_CMD_SET_MESSAGE_INTERVAL: _set_message_interval,
     ml.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,
     ml.MAV_CMD_REQUEST_MESSAGE: _request_message,
@@ -208,10 +298,21 @@ COMMANDS: dict[int, CommandHandler] = {
 
 def run_command(link: VehicleLink, ch: Channel, t: float, command: int, p: CommandParams,
                 frame: int | None) -> None:
-    """Run one command: COMMAND_ACK with its result, then its follow-up messages."""
+    """Run one command: COMMAND_ACK with its result, then its follow-up messages. A parameter the
+    handler cannot use (:class:`Denied`) is answered DENIED; any other exception FAILED, then re-raised
+    for the link to count and log."""
     link.stats.commands += 1
     handler = COMMANDS.get(command)
-    outcome = handler(link, ch, t, p, frame) if handler is not None else Outcome(ml.MAV_RESULT_UNSUPPORTED)
+    if handler is None:
+        ack(link, ch, command, ml.MAV_RESULT_UNSUPPORTED)
+        return
+    try:
+        outcome = handler(link, ch, t, p, frame)
+    except Denied:
+        outcome = Outcome(ml.MAV_RESULT_DENIED)
+    except Exception:
+        ack(link, ch, command, ml.MAV_RESULT_FAILED)
+        raise
     ack(link, ch, command, outcome.result)
     for m in outcome.replies:
         link.reply(m, ch)

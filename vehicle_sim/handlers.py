@@ -12,7 +12,9 @@ Behaviour of the handlers defined here (parameters: :mod:`vehicle_sim.param_prot
 * SET_MODE: custom mode -> ArduPlane mode, acknowledged with a COMMAND_ACK whose command is the
   message id (as ArduPilot);
 * SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED only) and SET_POSITION_TARGET_GLOBAL_INT
-  (global or relative altitude frames): the type mask picks position / velocity / acceleration;
+  (global or relative altitude frames): the type mask picks position / velocity / acceleration, and
+  a vector with a non-finite component counts as ignored (so the POSITION_TARGET_LOCAL_NED echo
+  reports what is flown); a used GLOBAL_INT position outside +-90 / +-180 deg refuses the setpoint;
   accepted only in GUIDED (counted ``setpoints_accepted``/``setpoints_rejected``);
 * REQUEST_DATA_STREAM: a group's streams at a rate on the sender's channel
   (:data:`vehicle_sim.streams.STREAM_GROUPS`);
@@ -39,7 +41,7 @@ from vehicle_sim.vehicle import Setpoint
 if TYPE_CHECKING:
     from vehicle_sim.link import VehicleLink
 
-__all__ = ["HANDLERS", "IGNORED_TYPES", "Handler"]
+__all__ = ["HANDLERS", "IGNORED_TYPES", "Handler", "announce_home"]
 
 log = logging.getLogger("vehicle_sim.handlers")
 
@@ -50,7 +52,7 @@ IGNORED_TYPES = frozenset(
     {"SYSTEM_TIME", "RADIO_STATUS", "COMMAND_ACK", "PARAM_VALUE", "STATUSTEXT", "MISSION_ACK",
      "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "SYS_STATUS",
      "POSITION_TARGET_LOCAL_NED", "MESSAGE_INTERVAL", "AUTOPILOT_VERSION", "PING", "RC_CHANNELS",
-     "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION"}
+     "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_GLOBAL_ORIGIN"}
 )
 
 _FTP_NAK = 129
@@ -123,12 +125,17 @@ def on_request_data_stream(link: VehicleLink, msg: ml.MAVLink_message, ch: Chann
 Vec3 = tuple[float, float, float]
 
 
+def _finite3(v: Vec3) -> bool:
+    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
 def _setpoint(mask: int, pos: Vec3, vel: Vec3, acc: Vec3, yaw: float) -> Setpoint:
+    """The setpoint the mask enables; a vector with a NaN/inf component is ignored as if masked."""
     use_yaw = not (mask & mav.PositionTargetTypemask.YAW_IGNORE) and math.isfinite(yaw)
     return Setpoint(
-        pos_ned_m=pos if mav.uses_position(mask) else None,
-        vel_ned_mps=vel if mav.uses_velocity(mask) else None,
-        acc_ned_mps2=acc if mav.uses_acceleration(mask) else None,
+        pos_ned_m=pos if mav.uses_position(mask) and _finite3(pos) else None,
+        vel_ned_mps=vel if mav.uses_velocity(mask) and _finite3(vel) else None,
+        acc_ned_mps2=acc if mav.uses_acceleration(mask) and _finite3(acc) else None,
         yaw_rad=yaw if use_yaw else None,
     )
 
@@ -160,10 +167,32 @@ def on_set_position_target_global_int(link: VehicleLink, msg: ml.MAVLink_message
     else:
         link.stats.setpoints_rejected += 1
         return
-    n, e, _ = mav.global_to_ned(home, mav.e7_to_deg(msg.lat_int), mav.e7_to_deg(msg.lon_int), None)
-    sp = _setpoint(int(msg.type_mask), (n, e, down), (msg.vx, msg.vy, msg.vz),
+    mask = int(msg.type_mask)
+    lat, lon = mav.e7_to_deg(msg.lat_int), mav.e7_to_deg(msg.lon_int)
+    if mav.uses_position(mask):
+        try:
+            commands.lat_lon_deg(lat, lon)
+        except commands.Denied:
+            link.stats.setpoints_rejected += 1
+            if link.log_once("setpoint_global_range"):
+                log.info("vehicle %d: SET_POSITION_TARGET_GLOBAL_INT at %.7f/%.7f deg refused (logged once)",
+                         link.sysid, lat, lon)
+            return
+        n, e, _ = mav.global_to_ned(home, lat, lon, None)
+    else:
+        n = e = 0.0  # not used: the mask ignores the position
+    sp = _setpoint(mask, (n, e, down), (msg.vx, msg.vy, msg.vz),
                    (msg.afx, msg.afy, msg.afz), msg.yaw)
     _apply_setpoint(link, sp, t)
+
+
+def announce_home(link: VehicleLink) -> None:
+    """After each home change (DO_SET_HOME): HOME_POSITION and GPS_GLOBAL_ORIGIN to every
+    channel, as ArduPilot's ``AP_AHRS::set_home`` sends MSG_HOME and MSG_ORIGIN to all links.
+    Called by the link after every physics step (an attribute test when nothing changed)."""
+    if link.vehicle.take_home_change():
+        for m in commands.home_messages(link):
+            link.broadcast(m)
 
 
 #: Message type -> handler.

@@ -47,7 +47,7 @@ from protocol.link.router import Route, Router, route_of, target_system_of
 from protocol.link.signing import SigningPolicy, Verdict
 from protocol.mavlink import mavlink2 as ml
 from vehicle_sim import param_protocol, streams
-from vehicle_sim.handlers import HANDLERS, IGNORED_TYPES
+from vehicle_sim.handlers import HANDLERS, IGNORED_TYPES, announce_home
 from vehicle_sim.params import ParamError
 from vehicle_sim.schedule import StreamSchedule
 from vehicle_sim.stats import EndpointStats
@@ -317,6 +317,7 @@ class VehicleLink:
             text = str(ev.text).encode("utf-8", errors="replace")[:50]
             log.info("vehicle %d: t=%.2f %s: %s", self.sysid, ev.t_s, ev.kind, ev.text)
             self.broadcast(ml.MAVLink_statustext_message(int(ev.severity), text))
+        announce_home(self)  # HOME_POSITION after a home change (vcmd: issue 9)
 
     def send_telemetry(self, t: float) -> None:
         """Send every stream that is due on some channel at ``t`` (each message encoded once)."""

@@ -168,6 +168,11 @@ class ParamStore:
         v = self._values.get(name)  # fast path: the canonical name (every call site in the simulator)
         return v if v is not None else self._values[_lookup(name).name]
 
+    def validate(self, name: str, value: float) -> float:
+        """The value :meth:`set` would store (int parameters rounded), without storing it; ParamError
+        for an unknown name, a non-number, NaN/inf or a value outside the range."""
+        return _coerce(_lookup(name), value)
+
     def set(self, name: str, value: float) -> float:
         """Validate, store and return the stored value (int parameters rounded); ParamError if invalid."""
         spec = _lookup(name)

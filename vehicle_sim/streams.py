@@ -16,8 +16,8 @@ field in ``TelemetryRates`` and, if it belongs to a group, its id in protocol.ar
 exactly these ids (ArduPilot answers DENIED for an id it has no ap_message for; so do we).
 GPS_RAW_INT (2 Hz default: 3D fix, 10 satellites, SITL-like HDOP/VDOP) and EXTENDED_SYS_STATE
 (1 Hz: IN_AIR, VTOL undefined) are what MAVSDK's gps_info() and in_air()/landed_state() are built
-from; HOME_POSITION and AUTOPILOT_VERSION are off by default (sent on request, as ArduPlane does)
-but may be streamed.
+from; HOME_POSITION, GPS_GLOBAL_ORIGIN and AUTOPILOT_VERSION are off by default (sent on request
+and, the first two, after each home change, as ArduPlane does) but may be streamed.
 """
 
 from __future__ import annotations
@@ -261,9 +261,19 @@ def _extended_sys_state(src: StreamSource, tel: Telemetry) -> Fields:
 
 
 def _home_position(src: StreamSource, tel: Telemetry) -> Fields:
+    """As ArduPilot's ``send_home_position``: home's latitude/longitude (degE7) and altitude AMSL (mm),
+    x/y/z = home in the local NED frame from the origin (m), q = identity (ArduPlane 4.5; newer
+    ArduPilot sends NaN = unknown), approach vector 0 (none), time_usec = time since boot (us)."""
+    n, e, d = tel.home_ned_m
+    lat, lon, alt = mav.ned_to_global(src.home, float(n), float(e), float(d))
+    return (mav.deg_to_e7(lat), mav.deg_to_e7(lon), round(alt * 1000), float(n), float(e), float(d),
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(tel.t_s * 1e6))
+
+
+def _gps_global_origin(src: StreamSource, tel: Telemetry) -> Fields:
+    """The local NED frame's origin (the fleet's home location): degE7, mm AMSL, time since boot (us)."""
     h = src.home
-    return (mav.deg_to_e7(h.lat_deg), mav.deg_to_e7(h.lon_deg), round(h.alt_m * 1000),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(src.wall_clock() * 1e6))
+    return (mav.deg_to_e7(h.lat_deg), mav.deg_to_e7(h.lon_deg), round(h.alt_m * 1000), int(tel.t_s * 1e6))
 
 
 def _autopilot_version(src: StreamSource, tel: Telemetry | None) -> Fields:
@@ -320,6 +330,7 @@ STREAMS: tuple[Stream, ...] = (
     Stream(ml.MAVLink_gps_raw_int_message, _gps_raw_int, "gps_raw_hz"),
     Stream(ml.MAVLink_extended_sys_state_message, _extended_sys_state, "extended_sys_state_hz"),
     Stream(ml.MAVLink_home_position_message, _home_position, None),
+    Stream(ml.MAVLink_gps_global_origin_message, _gps_global_origin, None),
     Stream(ml.MAVLink_autopilot_version_message, _autopilot_version, None),
 )
 STREAMS_BY_ID: dict[int, Stream] = {s.msgid: s for s in STREAMS}

@@ -80,6 +80,8 @@ class Telemetry:
     failsafe: str | None
     alt_m: float = 0.0
     stalled: bool = False
+    #: Home (RTL target, HOME_POSITION) in the local NED frame (m from the origin).
+    home_ned_m: Vec3 = (0.0, 0.0, 0.0)
 
 
 _TELEMETRY_FIELDS = frozenset(f.name for f in fields(Telemetry))
@@ -128,6 +130,11 @@ class SimVehicle:
         self._param_time: float | None = None
         #: Timed link cut (SIM_LINK_CUT_S): silent for vehicle times in (start, end].
         self._timed_cut: tuple[float, float] | None = None
+        #: Home in the local NED frame (m): the origin (the fleet's home location) at boot.
+        self.home_ned_m: Vec3 = (0.0, 0.0, 0.0)
+        # Home is set at boot, before any GCS listens, so it is not announced then (GCSs ask for it:
+        # MAVProxy with GET_HOME_POSITION, QGC/MAVSDK with REQUEST_MESSAGE); each later change is.
+        self._home_changed = False
         self.params.subscribe(self._on_param)
 
     # ---------------------------------------------------------------------------------- state
@@ -230,6 +237,7 @@ class SimVehicle:
             "failsafe": "gcs" if ap.gcs_failsafe else None,
             "alt_m": st.alt_m,
             "stalled": v < af.stall_speed_mps,
+            "home_ned_m": self.home_ned_m,
         })
 
     # ------------------------------------------------------------------------------- commands
@@ -274,6 +282,24 @@ class SimVehicle:
         self._pending += self.autopilot.reposition(north_m, east_m, t_s, self.state)
         return True
 
+    def set_home(self, home_ned_m: Vec3, t_s: float) -> bool:
+        """MAV_CMD_DO_SET_HOME: home (the RTL target) at this local NED point; an RTL under way turns
+        to it. False (no change) unless every component is finite."""
+        n, e, d = (float(c) for c in home_ned_m)
+        if not (math.isfinite(n) and math.isfinite(e) and math.isfinite(d)):
+            return False
+        self.home_ned_m = (n, e, d)
+        self.autopilot.home_ne_m = (n, e)
+        if self.autopilot.mode == PlaneMode.RTL:
+            self.autopilot.loiter_center_ne_m = (n, e)
+        self._home_changed = True
+        return True
+
+    def take_home_change(self) -> bool:
+        """True once after each home change (:meth:`set_home`): time to send HOME_POSITION."""
+        changed, self._home_changed = self._home_changed, False
+        return changed
+
     def change_speed(self, speed_mps: float) -> bool:
         """MAV_CMD_DO_CHANGE_SPEED: cruise airspeed (LOITER/RTL/guided loiter), AIRSPEED_MIN..MAX."""
         p = self.params
@@ -286,7 +312,8 @@ class SimVehicle:
     def set_param(self, name: str, value: float, t_s: float) -> float:
         """PARAM_SET: validate and store (ParamError if invalid); fault parameters act at once."""
         spec = self.params.spec(name)
-        if spec.name == ardupilot.SYSID_THISMAV and round(float(value)) != self.sysid:
+        checked = self.params.validate(spec.name, value)  # NaN/inf/range first: ParamError, never a crash
+        if spec.name == ardupilot.SYSID_THISMAV and checked != self.sysid:
             raise ParamError(f"{ardupilot.SYSID_THISMAV} is read-only in the simulator (is {self.sysid})")
         self._param_time = t_s
         try:
