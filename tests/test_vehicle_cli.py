@@ -171,3 +171,21 @@ def test_fleet_file_offsets_place_the_followers() -> None:
     states = [v.state for v in Fleet(cfg).vehicles]
     got = [(round(s.north_m, 9), round(s.east_m, 9)) for s in states]
     assert got == [(0.0, 0.0), (-20.0, 5.0), (30.0, -40.0)]
+
+
+@pytest.mark.parametrize(("count", "noun"), [("1", "1 vehicle,"), ("3", "3 vehicles,")])
+def test_fleet_ready_line_counts_vehicles_in_english(count: str, noun: str) -> None:
+    rc, out, err = _run("--count", count, *EPHEMERAL, "--duration", "0.3")
+    assert rc == 0, err
+    ready = [line for line in out.splitlines() if line.startswith("fleet ready:")]
+    assert len(ready) == 1 and ready[0].startswith(f"fleet ready: {noun} physics"), ready
+
+
+def test_exit_stats_line_is_short_for_a_large_fleet() -> None:
+    """One line of at most 120 characters, whatever the fleet size (per-vehicle counters: `stats`)."""
+    rc, out, err = _run("--count", "20", *EPHEMERAL, "--duration", "0.5")
+    assert rc == 0, err
+    last = out.splitlines()[-1]
+    print(f"{len(last)} chars: {last}")
+    assert last.startswith("stats: steps=") and " late=" in last and " errors=" in last
+    assert len(last) <= 120

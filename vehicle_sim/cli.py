@@ -6,9 +6,10 @@ Example::
     vehicle-sim --config vehicle_sim/fleet_example.toml --duration 60
 
 Vehicles start in the paper's line formation at the operating point (10*pi m/s), armed, in GUIDED,
-ready for setpoints. One start-up line per vehicle names its sysid and ports; a final stats line is
-printed on exit. SIGINT/SIGTERM stop cleanly (exit 0); SIGUSR1 restores every cut link
-(``SIM_LINK_CUT = 0``). Bad arguments or a bad fleet file: a message naming the field, exit 2.
+ready for setpoints. One start-up line per vehicle names its sysid and ports; a short stats line
+(scheduler figures and fleet totals, :func:`stats_line`) is printed on exit. SIGINT/SIGTERM stop
+cleanly (exit 0); SIGUSR1 restores every cut link (``SIM_LINK_CUT = 0``). Bad arguments or a bad
+fleet file: a message naming the field, exit 2.
 Command-line values override the fleet file's.
 """
 
@@ -28,6 +29,7 @@ from typing import Any
 from protocol.link.signing import SigningKeyError, key_file_is_private, load_key_file
 from vehicle_sim.config import ConfigError, FleetConfig, build_config, read_fleet_file
 from vehicle_sim.fleet import Fleet, FleetError
+from vehicle_sim.stats import FleetStats
 
 PROG = "vehicle-sim"
 EXIT_USAGE = 2
@@ -106,11 +108,24 @@ def startup_lines(fleet: Fleet) -> list[str]:
     ]
     if fleet.control_port is not None:
         lines.append(f"control: udp 127.0.0.1:{fleet.control_port}")
+    n = len(fleet.sysids)
     lines.append(
-        f"fleet ready: {len(fleet.sysids)} vehicles, physics {cfg.physics_hz:g} Hz, "
+        f"fleet ready: {n} vehicle{'' if n == 1 else 's'}, physics {cfg.physics_hz:g} Hz, "
         f"signing {'on' if fleet.signing_key else 'off'}"
     )
     return lines
+
+
+def stats_line(stats: FleetStats) -> str:
+    """The exit line: the scheduler's figures and fleet totals, one short line whatever the fleet size
+    (per-vehicle counters: the control port's ``stats``, or ``--log-level INFO``)."""
+    vs = stats.vehicles.values()
+    rx = sum(v.rx_messages for v in vs)
+    tx = sum(v.tx_messages for v in vs)
+    rejected = sum(v.rx_rejected for v in vs)
+    errors = sum(v.handler_errors + v.step_errors for v in vs)
+    return (f"stats: steps={stats.steps} late={stats.late_steps} skipped={stats.skipped_steps}"
+            f" max_lag={stats.max_lag_s * 1e3:.1f}ms rx={rx} tx={tx} rejected={rejected} errors={errors}")
 
 
 async def run_fleet(cfg: FleetConfig, key: bytes | None) -> int:
@@ -136,7 +151,7 @@ async def run_fleet(cfg: FleetConfig, key: bytes | None) -> int:
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)
-    _say(f"stats: {stats.summary()}")
+    _say(stats_line(stats))
     return 0
 
 
