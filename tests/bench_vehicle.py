@@ -2,27 +2,37 @@
 
 * ``vehicle_step_us``: one vehicle's 100 Hz tick (physics step plus its telemetry: default streams,
   50 Hz position/attitude/HUD, 1 Hz heartbeat/status, encoded once and handed to a null sender),
-  averaged over 3000 ticks, measured in-process on :class:`vehicle_sim.link.VehicleLink`.
+  measured in-process on :class:`vehicle_sim.link.VehicleLink`: the mean thread CPU time (not wall
+  time: on a shared machine, wall time also counts the neighbours' time slices) over 3000 ticks, in
+  ``STEP_TRIALS`` trials; the figure is their median, with ``_min``/``_max``. The split:
+  ``vehicle_step_physics_us`` (``SimVehicle.step``: autopilot, faults, RK4) and
+  ``vehicle_step_telemetry_us`` (the rest: schedule, field functions, MAVLink packing, sending),
+  medians too.
 * ``vehicles_per_core``: the largest N for which ONE fleet process -- the real
   :class:`vehicle_sim.fleet.Fleet`: its asyncio loop and :class:`DeadlineScheduler`, one real UDP
-  socket per vehicle on loopback, every vehicle streaming to a loopback sink -- keeps 100 Hz
-  physics and 50 Hz telemetry for ``trial_s`` (>= 3) seconds with fewer than 1 % late steps (a
-  step is late when it ends after the next step's deadline), none skipped, and >= 95 % of the
-  expected steps done (N is at most 254, the sysid limit of one fleet; ``vehicles_per_core_capped``
-  says that limit was reached). N is searched by doubling from ``n_start``, then bisection, within
-  ``budget_s``; the chosen N is then run once more and must pass again (a noisy neighbour on a
-  shared machine can make one trial pass by luck, rarely two).
-* At the chosen N: ``vehicles_per_core_late_fraction``, ``vehicles_per_core_max_lag_ms``, and
-  ``vehicles_per_core_cpu_s_per_s`` -- process CPU seconds (user + system) per wall second while
-  the fleet runs (from the fleet's ready callback to its stop), i.e. the share of one core used.
+  socket per vehicle on loopback, every vehicle streaming to a loopback sink -- passes a run of
+  ``TRIAL_S`` (>= 3) seconds. The acceptance rule of a run: no step skipped, fewer than 1 % of the
+  steps late (a step is late when it ends after the next step's deadline: it delays the next step
+  by less than a period, none is lost) and >= 95 % of the expected steps done. One trial finds its
+  N by stepping (x2 from ``n_start`` in the first trial, x1.25 from the previous trials' median
+  after) to a passing and a failing N, then bisection to ~3 %; N is at most 254, the sysid limit of
+  one fleet (``vehicles_per_core_capped``). ``VPC_TRIALS`` (>= 5) trials; the figure is their
+  median, with ``_min``/``_max`` and every trial's N (a shared machine's neighbours move single
+  trials by +-20 %; the median does not follow one lucky or unlucky trial).
+* At the median N (the passing run closest to it): ``vehicles_per_core_late_fraction``,
+  ``vehicles_per_core_max_lag_ms``, and ``vehicles_per_core_cpu_s_per_s`` -- process CPU seconds
+  (user + system) per wall second while the fleet runs, i.e. the share of one core used.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
 import socket
+import statistics
 import time
+from collections.abc import Callable
 from typing import Any
 
 from protocol import mavlink as mav
@@ -35,20 +45,57 @@ LATE_FRACTION_MAX = 0.01
 TRIAL_S = 3.0
 #: One fleet process holds at most 254 vehicles (sysids 1..254; 255 is the GCS).
 N_MAX = 254
+STEP_TRIALS = 9
+VPC_TRIALS = 5
 
 
-def measure_step_us(steps: int = 3000, dt: float = 0.01) -> float:
+def _link(dt: float = 0.01) -> VehicleLink:
     cfg = build_config({"count": 1, "base_port": 0, "outs": []})
     vehicle = SimVehicle(1, initial=line_formation(1)[0])
     fleet = Fleet(cfg, vehicles=[vehicle])
-    link = VehicleLink(vehicle, home=mav.DEFAULT_HOME, stream_rates_hz=fleet.stream_rates(),
+    return VehicleLink(vehicle, home=mav.DEFAULT_HOME, stream_rates_hz=fleet.stream_rates(),
                        send=lambda _b, _a: None, outs=[("127.0.0.1", 9)], physics_dt_s=dt)
+
+
+def measure_step_us(steps: int = 3000, dt: float = 0.01) -> float:
+    """Mean tick (physics + telemetry) of one vehicle over ``steps`` ticks, after 100 warm-up ticks:
+    this thread's CPU time (us), so that time the scheduler gives other processes is not counted."""
+    link = _link(dt)
     for k in range(1, 101):  # warm-up
         link.tick(k * dt)
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     for k in range(101, 101 + steps):
         link.tick(k * dt)
-    return (time.perf_counter() - t0) / steps * 1e6
+    return (time.thread_time() - t0) / steps * 1e6
+
+
+def measure_physics_us(steps: int = 3000, dt: float = 0.01) -> float:
+    """Mean ``SimVehicle.step`` alone (autopilot, faults, RK4) over ``steps`` steps (us)."""
+    vehicle = _link(dt).vehicle
+    for k in range(1, 101):
+        vehicle.step(k * dt, dt)
+    t0 = time.thread_time()
+    for k in range(101, 101 + steps):
+        vehicle.step(k * dt, dt)
+    return (time.thread_time() - t0) / steps * 1e6
+
+
+def _spread(values: list[float], key: str, digits: int = 1) -> dict[str, Any]:
+    return {key: round(statistics.median(values), digits), f"{key}_min": round(min(values), digits),
+            f"{key}_max": round(max(values), digits)}
+
+
+def step_figures(trials: int = STEP_TRIALS) -> dict[str, Any]:
+    """vehicle_step_us (median, min, max over ``trials``) and its physics/telemetry split (medians)."""
+    ticks, physics = [], []
+    for _ in range(trials):
+        ticks.append(measure_step_us())
+        physics.append(measure_physics_us())
+    out = _spread(ticks, "vehicle_step_us")
+    out["vehicle_step_us_trials"] = trials
+    out["vehicle_step_physics_us"] = round(statistics.median(physics), 1)
+    out["vehicle_step_telemetry_us"] = round(statistics.median(ticks) - statistics.median(physics), 1)
+    return out
 
 
 def trial(n: int, trial_s: float, sink_port: int) -> dict[str, Any]:
@@ -78,13 +125,46 @@ def trial(n: int, trial_s: float, sink_port: int) -> dict[str, Any]:
     }
 
 
-def search_vehicles_per_core(trial_s: float = TRIAL_S, budget_s: float = 90.0, n_start: int = 8,
-                             n_max: int = N_MAX) -> tuple[int, list[dict[str, Any]], dict[str, Any] | None]:
-    """(N, every trial, the confirming trial at N) -- see the module doc."""
+def find_capacity(run_one: Callable[[int], bool], n_start: int, factor: float, n_max: int = N_MAX,
+                  budget_left: Callable[[], bool] = lambda: True) -> int:
+    """The largest N that passes (0: not even 1): step by ``factor`` from ``n_start`` to a passing
+    and a failing N, then bisect to ~3 % (``run_one(n)`` runs one trial of N vehicles)."""
+    n = max(1, min(n_start, n_max))
+    good, bad = 0, None
+    if run_one(n):
+        good = n
+        while good < n_max and budget_left():
+            n = min(max(good + 1, int(good * factor)), n_max)
+            if not run_one(n):
+                bad = n
+                break
+            good = n
+    else:
+        bad = n
+        while bad > 1 and budget_left():
+            n = max(1, min(bad - 1, int(bad / factor)))
+            if run_one(n):
+                good = n
+                break
+            bad = n
+    if bad is not None:
+        while bad - good > max(1, good // 32) and budget_left():  # ~3 % resolution
+            mid = (good + bad) // 2
+            if run_one(mid):
+                good = mid
+            else:
+                bad = mid
+    return good
+
+
+def search_vehicles_per_core(trial_s: float = TRIAL_S, trials: int = VPC_TRIALS, budget_s: float = 240.0,
+                             n_start: int = 8, n_max: int = N_MAX) -> tuple[list[int], list[dict[str, Any]]]:
+    """(every trial's N, every run) -- see the module doc."""
     if trial_s < 3.0:
         raise ValueError(f"trial_s must be >= 3 s, got {trial_s}")
     t_start = time.monotonic()
-    trials: list[dict[str, Any]] = []
+    runs: list[dict[str, Any]] = []
+    found: list[int] = []
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:  # never read: the kernel drops
         sink.bind(("127.0.0.1", 0))
         port = sink.getsockname()[1]
@@ -94,54 +174,46 @@ def search_vehicles_per_core(trial_s: float = TRIAL_S, budget_s: float = 90.0, n
 
         def run_one(n: int) -> bool:
             r = trial(n, trial_s, port)
-            trials.append(r)
+            r["trial"] = len(found) + 1
+            runs.append(r)
             return bool(r["ok"])
 
-        good, bad = 0, None
-        n = min(n_start, n_max)
-        while budget_left():
-            if not run_one(n):
-                bad = n
+        for i in range(trials):
+            if i and not budget_left():
                 break
-            good = n
-            if n >= n_max:
-                break
-            n = min(2 * n, n_max)
-        if bad is not None:
-            while bad - good > max(1, good // 32) and budget_left():  # ~3 % resolution
-                mid = (good + bad) // 2
-                if run_one(mid):
-                    good = mid
-                else:
-                    bad = mid
-        confirm = None
-        while good > 0:  # confirm the chosen N once more; step down if it does not hold
-            confirm = trial(good, trial_s, port)
-            trials.append(confirm)
-            if confirm["ok"] or not budget_left():
-                break
-            good = min(good * 9 // 10, good - 1) if good > 1 else 0
-    return good, trials, confirm if confirm is not None and confirm["ok"] else None
+            start = n_start if not found else int(statistics.median(found))
+            found.append(find_capacity(run_one, start, 2.0 if not found else 1.25, n_max, budget_left))
+    return found, runs
 
 
 def run() -> dict[str, Any]:
-    step_us = measure_step_us()
-    n, trials, confirm = search_vehicles_per_core()
+    out: dict[str, Any] = step_figures()
+    load = [os.getloadavg()[0]]
+    found, runs = search_vehicles_per_core()
+    load.append(os.getloadavg()[0])
 
     def _r(v: Any) -> Any:
         return round(v, 4) if isinstance(v, float) else v
 
-    out: dict[str, Any] = {
-        "vehicle_step_us": round(step_us, 1),
-        "vehicles_per_core": n,
-        "vehicles_per_core_capped": n >= N_MAX,  # True: the largest fleet one process can hold passed
+    median_n = int(statistics.median(found))
+    out.update({
+        "vehicles_per_core": median_n,
+        "vehicles_per_core_min": min(found),
+        "vehicles_per_core_max": max(found),
+        "vehicles_per_core_per_trial": found,
+        "vehicles_per_core_capped": median_n >= N_MAX,  # True: the largest fleet one process can hold passed
         "vehicles_per_core_trial_s": TRIAL_S,
-        "vehicles_per_core_trials": [{k: _r(v) for k, v in t.items()} for t in trials],
-    }
-    if confirm is not None:
-        out["vehicles_per_core_late_fraction"] = _r(confirm["late_fraction"])
-        out["vehicles_per_core_max_lag_ms"] = _r(confirm["max_lag_ms"])
-        out["vehicles_per_core_cpu_s_per_s"] = _r(confirm["cpu_s_per_s"])
+        "vehicles_per_core_rule": f"no skipped step, late < {LATE_FRACTION_MAX:.0%} of steps, >= 95 % of "
+                                  f"steps done in {TRIAL_S:g} s; median of {len(found)} trials",
+        "vehicles_per_core_runs": [{k: _r(v) for k, v in t.items()} for t in runs],
+        "vehicles_per_core_loadavg_1m": [round(a, 2) for a in load],  # before, after: shared-machine load
+    })
+    passing = [r for r in runs if r["ok"]]
+    if passing:
+        at = min(passing, key=lambda r: (abs(r["n"] - median_n), -r["n"]))
+        out["vehicles_per_core_late_fraction"] = _r(at["late_fraction"])
+        out["vehicles_per_core_max_lag_ms"] = _r(at["max_lag_ms"])
+        out["vehicles_per_core_cpu_s_per_s"] = _r(at["cpu_s_per_s"])
     return out
 
 
