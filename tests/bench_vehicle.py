@@ -19,6 +19,10 @@
   one fleet (``vehicles_per_core_capped``). ``VPC_TRIALS`` (>= 5) trials; the figure is their
   median, with ``_min``/``_max`` and every trial's N (a shared machine's neighbours move single
   trials by +-20 %; the median does not follow one lucky or unlucky trial).
+* ``vehicles_per_core_cpu_bound``: N / (CPU share of one core) of the runs with N >= 8, median --
+  how many vehicles a whole core would hold by CPU alone. On a loaded machine the late-step rule
+  fails long before the CPU does (a process using 5 % of a core is still woken more than a period
+  late), so read ``vehicles_per_core`` with ``vehicles_per_core_loadavg_1m``.
 * At the median N (the passing run closest to it): ``vehicles_per_core_late_fraction``,
   ``vehicles_per_core_max_lag_ms``, and ``vehicles_per_core_cpu_s_per_s`` -- process CPU seconds
   (user + system) per wall second while the fleet runs, i.e. the share of one core used.
@@ -208,6 +212,12 @@ def run() -> dict[str, Any]:
         "vehicles_per_core_runs": [{k: _r(v) for k, v in t.items()} for t in runs],
         "vehicles_per_core_loadavg_1m": [round(a, 2) for a in load],  # before, after: shared-machine load
     })
+    # The late-step rule measures the machine's scheduling latency too: on a loaded machine a process
+    # that uses 5 % of a core is still woken > 10 ms late. N / (CPU share) is what one whole core holds.
+    measured = [r for r in runs if r["cpu_s_per_s"] > 0]
+    big = [r for r in measured if r["n"] >= 8] or measured
+    if big:
+        out["vehicles_per_core_cpu_bound"] = int(statistics.median(r["n"] / r["cpu_s_per_s"] for r in big))
     passing = [r for r in runs if r["ok"]]
     if passing:
         at = min(passing, key=lambda r: (abs(r["n"] - median_n), -r["n"]))

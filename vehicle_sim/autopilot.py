@@ -73,7 +73,7 @@ from dataclasses import dataclass
 
 from protocol import ardupilot
 from protocol.ardupilot import PlaneMode
-from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState
+from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState, make_command
 from vehicle_sim.params import ParamStore
 
 __all__ = [
@@ -156,6 +156,9 @@ class _Stream:
     acc_given: bool
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -163,6 +166,25 @@ def _wrap(a: float) -> float:
 def _clip(x: float, lo: float, hi: float) -> float:
     """np.clip for one float (NaN passes through, as np.clip does)."""
     return lo if x < lo else hi if x > hi else float(x)
+
+
+class _ParamCache:
+    """The parameters the per-step code reads, as plain attributes; rebuilt when the store's
+    ``version`` changes (a ``ParamStore.get`` per read was a tenth of a vehicle step)."""
+
+    __slots__ = ("airspeed_cruise", "airspeed_max", "airspeed_min", "fs_enabled", "fs_timeout_s",
+                 "guid_timeout_s", "loiter_radius_m", "version")
+
+    def __init__(self, params: ParamStore) -> None:
+        g = params.get
+        self.version = params.version
+        self.guid_timeout_s = g(ardupilot.GUID_TIMEOUT)
+        self.fs_enabled = int(g(ardupilot.FS_GCS_ENABL)) == 1
+        self.fs_timeout_s = g(ardupilot.FS_LONG_TIMEOUT)
+        self.airspeed_cruise = g(ardupilot.AIRSPEED_CRUISE)
+        self.airspeed_min = g(ardupilot.AIRSPEED_MIN)
+        self.airspeed_max = g(ardupilot.AIRSPEED_MAX)
+        self.loiter_radius_m = float(g(ardupilot.WP_LOITER_RAD))
 
 
 def _finite(v: Vec3 | None) -> bool:
@@ -195,6 +217,16 @@ class Autopilot:
         self.gcs_failsafe = False
         self.guided_timed_out = False
         self._last_beta = 0.0
+        self._pc = _ParamCache(params)
+        # airframe constants of the per-step formulas (the airframe is frozen)
+        self._cd = airframe.drag_coeff_kg_per_m
+        self._v_floor = af_guard(airframe)
+
+    def _p(self) -> _ParamCache:
+        pc = self._pc
+        if pc.version != self.params.version:
+            pc = self._pc = _ParamCache(self.params)
+        return pc
 
     # ----------------------------------------------------------------------------- mode control
 
@@ -290,17 +322,17 @@ class Autopilot:
     def check_failsafes(self, t_s: float, state: PlaneState) -> list[VehicleEvent]:
         """Evaluate the GUIDED timeout and the GCS failsafe at ``t_s``."""
         events: list[VehicleEvent] = []
-        p = self.params
+        p = self._p()
         if (
             self.mode == PlaneMode.GUIDED
             and self._stream is not None
             and self._last_setpoint_t is not None
-            and t_s - self._last_setpoint_t > p.get(ardupilot.GUID_TIMEOUT)
+            and t_s - self._last_setpoint_t > p.guid_timeout_s
         ):
             events.append(VehicleEvent(t_s, "guided_timeout", "Guided timeout: LOITER", SEV_WARNING))
             events += self.set_mode(PlaneMode.LOITER, t_s, state, "guided timeout")
             self.guided_timed_out = True
-        enabled = int(p.get(ardupilot.FS_GCS_ENABL)) == 1
+        enabled = p.fs_enabled
         if self.gcs_failsafe and not enabled:
             self.gcs_failsafe = False
             events.append(VehicleEvent(t_s, "failsafe_clear", "GCS Failsafe disabled", SEV_WARNING))
@@ -309,7 +341,7 @@ class Autopilot:
             and self.armed
             and not self.gcs_failsafe
             and self._gcs_last_hb_t is not None
-            and t_s - self._gcs_last_hb_t > p.get(ardupilot.FS_LONG_TIMEOUT)
+            and t_s - self._gcs_last_hb_t > p.fs_timeout_s
         ):
             self.gcs_failsafe = True
             events += self._long_failsafe_action(t_s, state)
@@ -334,18 +366,18 @@ class Autopilot:
 
     def cruise_speed_mps(self) -> float:
         v = self.target_speed_mps
-        p = self.params
+        p = self._p()
         if v is None:
-            v = p.get(ardupilot.AIRSPEED_CRUISE)
-        return float(_clip(v, p.get(ardupilot.AIRSPEED_MIN), p.get(ardupilot.AIRSPEED_MAX)))
+            v = p.airspeed_cruise
+        return float(_clip(v, p.airspeed_min, p.airspeed_max))
 
     def command(self, t_s: float, state: PlaneState) -> ActuatorCommand:
         """Actuator command (before faults) for the current mode at ``t_s``."""
         af = self.airframe
         if not self.armed:
-            return ActuatorCommand(0.0, 0.0)
+            return make_command(0.0, 0.0)
         if self.mode == PlaneMode.MANUAL:
-            return ActuatorCommand(af.cruise_thrust_n, 0.0)
+            return make_command(af.cruise_thrust_n, 0.0)
         if self.mode == PlaneMode.GUIDED and self._stream is not None:
             a_t, rate = self._track(t_s, state, self._stream)
         else:
@@ -362,7 +394,7 @@ class Autopilot:
         vn0, ve0 = s.vel
         vdn = vn0 + an * dt
         vde = ve0 + ae * dt
-        chi = state.yaw_ned_rad
+        chi = (math.pi - state.psi_v_rad) % _TWO_PI - math.pi  # state.yaw_ned_rad, inlined
         c, si = math.cos(chi), math.sin(chi)
         if s.pos is not None:
             half_dt2 = 0.5 * dt * dt
@@ -376,11 +408,11 @@ class Autopilot:
                 ce *= scale
             vdn += cn
             vde += ce
-        p = self.params
+        p = self._p()
         speed = math.hypot(vdn, vde)
-        speed_des = _clip(speed, p.get(ardupilot.AIRSPEED_MIN), p.get(ardupilot.AIRSPEED_MAX))
+        speed_des = _clip(speed, p.airspeed_min, p.airspeed_max)
         chi_des = math.atan2(vde, vdn) if speed > 1e-6 else chi
-        v = max(state.speed_mps, af_guard(self.airframe))
+        v = max(state.speed_mps, self._v_floor)
         kv = g.vel_gain_1ps
         a_t = (an * c + ae * si) + kv * (speed_des - state.speed_mps)
         rate = (an * -si + ae * c) / v + kv * _wrap(chi_des - chi)
@@ -388,15 +420,15 @@ class Autopilot:
 
     def _loiter(self, state: PlaneState, center: tuple[float, float]) -> tuple[float, float]:
         g = self.gains
-        rad = float(self.params.get(ardupilot.WP_LOITER_RAD))
+        rad = self._p().loiter_radius_m
         direction = 1.0 if rad >= 0.0 else -1.0  # +1 clockwise seen from above (ArduPlane sign)
         r_abs = max(abs(rad), MIN_LOITER_RADIUS_M)
         dn = state.north_m - center[0]
         de = state.east_m - center[1]
         d = math.hypot(dn, de)
-        chi = state.yaw_ned_rad
+        chi = (math.pi - state.psi_v_rad) % _TWO_PI - math.pi  # state.yaw_ned_rad, inlined
         v_c = self.cruise_speed_mps()
-        v = max(state.speed_mps, af_guard(self.airframe))
+        v = max(state.speed_mps, self._v_floor)
         if d < 1e-6:
             chi_des = chi
             ff = 0.0
@@ -411,14 +443,17 @@ class Autopilot:
 
     def _to_actuators(self, state: PlaneState, a_t: float, yaw_rate: float) -> ActuatorCommand:
         af = self.airframe
-        v = max(state.speed_mps, af.min_speed_guard_mps)
-        thrust = af.mass_kg * a_t + af.drag_n(state.speed_mps, self._last_beta)
+        speed = state.speed_mps
+        v = max(speed, af.min_speed_guard_mps)
+        lb = self._last_beta
+        # af.drag_n(speed, lb), inlined
+        thrust = af.mass_kg * a_t + self._cd * speed * abs(speed) + af.sideslip_drag_n_per_rad2 * lb * lb
         thrust = _clip(thrust, 0.0, af.thrust_max_n)
         beta = -af.mass_kg * v * yaw_rate / (thrust + af.side_force_n_per_rad)
         bmax = self.gains.beta_max_rad
         beta = _clip(beta, -bmax, bmax)
         self._last_beta = beta
-        return ActuatorCommand(thrust, beta)
+        return make_command(thrust, beta)
 
 
 def af_guard(af: AirframeParams) -> float:

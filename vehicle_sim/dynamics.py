@@ -44,6 +44,8 @@ __all__ = [
     "analytic_jacobians",
     "derivatives",
     "linearize",
+    "make_command",
+    "make_state",
     "psi_rate_scalar",
     "rk4_scalar",
     "step",
@@ -180,6 +182,30 @@ class PlaneState:
 #: The default airframe (module-level singleton for argument defaults).
 DEFAULT_AIRFRAME = AirframeParams()
 
+_new = object.__new__
+
+
+def make_state(north_m: float, east_m: float, alt_m: float, speed_mps: float, psi_v_rad: float) -> PlaneState:
+    """``PlaneState(...)`` without the frozen dataclass ``__init__`` (five ``object.__setattr__`` calls:
+    a third of the constructor's cost on the per-step hot path); the same, still frozen, object."""
+    s: PlaneState = _new(PlaneState)
+    d = s.__dict__
+    d["north_m"] = north_m
+    d["east_m"] = east_m
+    d["alt_m"] = alt_m
+    d["speed_mps"] = speed_mps
+    d["psi_v_rad"] = psi_v_rad
+    return s
+
+
+def make_command(thrust_n: float, beta_rad: float) -> ActuatorCommand:
+    """``ActuatorCommand(thrust_n, beta_rad)`` without the frozen ``__init__`` (see :func:`make_state`)."""
+    c: ActuatorCommand = _new(ActuatorCommand)
+    d = c.__dict__
+    d["thrust_n"] = thrust_n
+    d["beta_rad"] = beta_rad
+    return c
+
 
 def _f(x: Vec, u: Vec, p: AirframeParams) -> Vec:
     v = x[2]
@@ -268,7 +294,7 @@ def step(
         return state
     n, e, v, psi = rk4_scalar(state.north_m, state.east_m, state.speed_mps, state.psi_v_rad,
                               float(cmd.thrust_n), float(cmd.beta_rad), dt_s, params)
-    return PlaneState(n, e, state.alt_m, v, psi)
+    return make_state(n, e, state.alt_m, v, psi)
 
 
 def linearize(

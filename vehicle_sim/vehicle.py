@@ -180,6 +180,7 @@ class SimVehicle:
         t_start = t_s - dt_s
         ap = self.autopilot
         af = self.airframe
+        rk4, make_state = dynamics.rk4_scalar, dynamics.make_state
         for k in range(n):
             tk = t_start + k * h
             st = self.state
@@ -188,9 +189,9 @@ class SimVehicle:
                 events += fs
             cmd = self._cmd = ap.command(tk, st)
             u = self._applied = apply_faults(self._faults, cmd, tk)
-            north, east, v, psi = dynamics.rk4_scalar(st.north_m, st.east_m, st.speed_mps, st.psi_v_rad,
-                                                      u.thrust_n, u.beta_rad, h, af)
-            self.state = PlaneState(north, east, st.alt_m, v, psi)
+            north, east, v, psi = rk4(st.north_m, st.east_m, st.speed_mps, st.psi_v_rad,
+                                      u.thrust_n, u.beta_rad, h, af)
+            self.state = make_state(north, east, st.alt_m, v, psi)
         self.t_s = t_s
         fs = ap.check_failsafes(t_s, self.state)
         if fs:
