@@ -162,3 +162,23 @@ def test_d11_nan_velocity_echo_reports_ignored(fleet_factory: Any, client_factor
         assert all(math.isfinite(v) for v in (tgt.vx, tgt.vy, tgt.vz, tgt.x, tgt.y, tgt.z))
         assert (tgt.x, tgt.y) == (300.0, -150.0)
     assert _vehicle_state(ft, lambda lk: lk.vehicle.autopilot.loiter_center_ne_m) == (300.0, -150.0)
+
+
+def test_parameter_cache_follows_every_set() -> None:
+    """The autopilot caches the parameters its step reads: every accepted PARAM_SET reaches the next
+    command (the cache is keyed on ParamStore.version), a refused one changes nothing."""
+    from vehicle_sim.params import ParamError
+    from vehicle_sim.vehicle import SimVehicle
+
+    v = SimVehicle(1)
+    ap = v.autopilot
+    assert ap.cruise_speed_mps() == pytest.approx(10.0 * math.pi)
+    v.set_param(mav.AIRSPEED_CRUISE, 20.0, 0.0)
+    assert ap.cruise_speed_mps() == 20.0
+    v.set_param(mav.AIRSPEED_MIN, 25.0, 0.0)
+    assert ap.cruise_speed_mps() == 25.0  # clipped to the new minimum
+    with pytest.raises(ParamError):
+        v.set_param(mav.AIRSPEED_MIN, NAN, 0.0)
+    assert ap.cruise_speed_mps() == 25.0
+    v.set_param(mav.WP_LOITER_RAD, -300, 0.0)
+    assert ap._p().loiter_radius_m == -300.0
