@@ -19,8 +19,9 @@
   one fleet (``vehicles_per_core_capped``). ``VPC_TRIALS`` (>= 5) trials; the figure is their
   median, with ``_min``/``_max`` and every trial's N (a shared machine's neighbours move single
   trials by +-20 %; the median does not follow one lucky or unlucky trial).
-* ``vehicles_per_core_cpu_bound``: N / (CPU share of one core) of the runs with N >= 8, median --
-  how many vehicles a whole core would hold by CPU alone. On a loaded machine the late-step rule
+* ``vehicles_per_core_at_goal``: one run at N = ``GOAL_N`` (100, the README's goal), pass or not;
+  ``vehicles_per_core_cpu_bound`` = 100 / its CPU share of one core: how many vehicles a whole core
+  would hold by CPU alone. On a loaded machine the late-step rule
   fails long before the CPU does (a process using 5 % of a core is still woken more than a period
   late), so read ``vehicles_per_core`` with ``vehicles_per_core_loadavg_1m``.
 * At the median N (the passing run closest to it): ``vehicles_per_core_late_fraction``,
@@ -51,6 +52,8 @@ TRIAL_S = 3.0
 N_MAX = 254
 STEP_TRIALS = 9
 VPC_TRIALS = 5
+#: The README's goal for vehicles_per_core; one run at this N is always made (its CPU share).
+GOAL_N = 100
 
 
 def _link(dt: float = 0.01) -> VehicleLink:
@@ -162,8 +165,9 @@ def find_capacity(run_one: Callable[[int], bool], n_start: int, factor: float, n
 
 
 def search_vehicles_per_core(trial_s: float = TRIAL_S, trials: int = VPC_TRIALS, budget_s: float = 240.0,
-                             n_start: int = 8, n_max: int = N_MAX) -> tuple[list[int], list[dict[str, Any]]]:
-    """(every trial's N, every run) -- see the module doc."""
+                             n_start: int = 8, n_max: int = N_MAX,
+                             goal_n: int = GOAL_N) -> tuple[list[int], list[dict[str, Any]], dict[str, Any]]:
+    """(every trial's N, every run, the run at ``goal_n``) -- see the module doc."""
     if trial_s < 3.0:
         raise ValueError(f"trial_s must be >= 3 s, got {trial_s}")
     t_start = time.monotonic()
@@ -187,13 +191,14 @@ def search_vehicles_per_core(trial_s: float = TRIAL_S, trials: int = VPC_TRIALS,
                 break
             start = n_start if not found else int(statistics.median(found))
             found.append(find_capacity(run_one, start, 2.0 if not found else 1.25, n_max, budget_left))
-    return found, runs
+        at_goal = trial(goal_n, trial_s, port)
+    return found, runs, at_goal
 
 
 def run() -> dict[str, Any]:
     out: dict[str, Any] = step_figures()
     load = [os.getloadavg()[0]]
-    found, runs = search_vehicles_per_core()
+    found, runs, at_goal = search_vehicles_per_core()
     load.append(os.getloadavg()[0])
 
     def _r(v: Any) -> Any:
@@ -213,11 +218,11 @@ def run() -> dict[str, Any]:
         "vehicles_per_core_loadavg_1m": [round(a, 2) for a in load],  # before, after: shared-machine load
     })
     # The late-step rule measures the machine's scheduling latency too: on a loaded machine a process
-    # that uses 5 % of a core is still woken > 10 ms late. N / (CPU share) is what one whole core holds.
-    measured = [r for r in runs if r["cpu_s_per_s"] > 0]
-    big = [r for r in measured if r["n"] >= 8] or measured
-    if big:
-        out["vehicles_per_core_cpu_bound"] = int(statistics.median(r["n"] / r["cpu_s_per_s"] for r in big))
+    # that uses 5 % of a core is still woken > 10 ms late. N / (CPU share) at N = GOAL_N is what one
+    # whole core would hold by CPU alone (a lower bound when that run saturated its core).
+    out["vehicles_per_core_at_goal"] = {k: _r(v) for k, v in at_goal.items()}
+    if at_goal["cpu_s_per_s"] > 0:
+        out["vehicles_per_core_cpu_bound"] = int(GOAL_N / at_goal["cpu_s_per_s"])
     passing = [r for r in runs if r["ok"]]
     if passing:
         at = min(passing, key=lambda r: (abs(r["n"] - median_n), -r["n"]))
