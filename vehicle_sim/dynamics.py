@@ -244,7 +244,9 @@ def rk4_scalar(
 ) -> tuple[float, float, float, float]:
     """One classic RK4 step of eq. (2) in plain floats: (x, z, v, psi_V) -> (x, z, max(v, 0), wrap(psi_V)).
 
-    The arithmetic of :func:`step` without the dataclass/array round trips (the hot path of the fleet).
+    The arithmetic of :func:`step` without the dataclass/array round trips (the hot path of the fleet);
+    ``abs``/``max`` as conditional expressions (same values, NaN included; a builtin call each cost
+    about a tenth of this function).
     """
     cd, cb, m, yb, guard = _coeffs(params)
     side = (thrust + yb) * beta / m
@@ -252,23 +254,27 @@ def rk4_scalar(
     cos, sin = math.cos, math.sin
     # k1
     v1, p1 = v, psi
-    dv1 = (along - cd * v1 * abs(v1)) / m
-    dp1 = side / max(abs(v1), guard)
+    a1 = v1 if v1 >= 0.0 else -v1
+    dv1 = (along - cd * v1 * a1) / m
+    dp1 = side / (guard if guard > a1 else a1)
     # k2
     v2 = v + 0.5 * dt_s * dv1
     p2 = psi + 0.5 * dt_s * dp1
-    dv2 = (along - cd * v2 * abs(v2)) / m
-    dp2 = side / max(abs(v2), guard)
+    a2 = v2 if v2 >= 0.0 else -v2
+    dv2 = (along - cd * v2 * a2) / m
+    dp2 = side / (guard if guard > a2 else a2)
     # k3
     v3 = v + 0.5 * dt_s * dv2
     p3 = psi + 0.5 * dt_s * dp2
-    dv3 = (along - cd * v3 * abs(v3)) / m
-    dp3 = side / max(abs(v3), guard)
+    a3 = v3 if v3 >= 0.0 else -v3
+    dv3 = (along - cd * v3 * a3) / m
+    dp3 = side / (guard if guard > a3 else a3)
     # k4
     v4 = v + dt_s * dv3
     p4 = psi + dt_s * dp3
-    dv4 = (along - cd * v4 * abs(v4)) / m
-    dp4 = side / max(abs(v4), guard)
+    a4 = v4 if v4 >= 0.0 else -v4
+    dv4 = (along - cd * v4 * a4) / m
+    dp4 = side / (guard if guard > a4 else a4)
     h6 = dt_s / 6.0
     dn = v1 * cos(p1) + 2.0 * v2 * cos(p2) + 2.0 * v3 * cos(p3) + v4 * cos(p4)
     de = -(v1 * sin(p1) + 2.0 * v2 * sin(p2) + 2.0 * v3 * sin(p3) + v4 * sin(p4))
