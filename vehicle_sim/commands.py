@@ -212,11 +212,12 @@ def _global_frame(frame: int | None) -> bool:
 
 
 def _location(p: CommandParams, frame: int | None) -> tuple[float, float] | None:
-    """(lat, lon) deg from param5/6: COMMAND_LONG degrees (NaN = none given), COMMAND_INT degE7
-    (INT32_MAX or 0/0 = none given); None = none given; :class:`Denied` when out of range."""
+    """(lat, lon) deg from param5/6: COMMAND_LONG degrees (NaN or 0/0 = none given), COMMAND_INT
+    degE7 (INT32_MAX or 0/0 = none given); None = none given; :class:`Denied` when out of range (a
+    degE7 value in a COMMAND_LONG is out of range: denied, as ArduPilot, not guessed)."""
     x, y = p[4], p[5]
     if frame is None:
-        if math.isnan(x) or math.isnan(y):
+        if math.isnan(x) or math.isnan(y) or (x == 0 and y == 0):
             return None
         return lat_lon_deg(x, y)
     xi, yi = as_int(x), as_int(y)
