@@ -20,10 +20,10 @@
   median, with ``_min``/``_max`` and every trial's N (a shared machine's neighbours move single
   trials by +-20 %; the median does not follow one lucky or unlucky trial).
 * ``vehicles_per_core_at_goal``: one run at N = ``GOAL_N`` (100, the README's goal), pass or not;
-  ``vehicles_per_core_cpu_bound`` = 100 / its CPU share of one core: how many vehicles a whole core
-  would hold by CPU alone. On a loaded machine the late-step rule
-  fails long before the CPU does (a process using 5 % of a core is still woken more than a period
-  late), so read ``vehicles_per_core`` with ``vehicles_per_core_loadavg_1m``.
+  ``vehicles_per_core_cpu_bound`` = 100 x period / (its process CPU time per step done): how many
+  vehicles a whole core would hold by CPU alone (``cpu_bound_n`` of each run likewise). On a loaded
+  machine the late-step rule fails long before the CPU does (a process using 5 % of a core is still
+  woken more than a period late), so read ``vehicles_per_core`` with ``vehicles_per_core_loadavg_1m``.
 * At the median N (the passing run closest to it): ``vehicles_per_core_late_fraction``,
   ``vehicles_per_core_max_lag_ms``, and ``vehicles_per_core_cpu_s_per_s`` -- process CPU seconds
   (user + system) per wall second while the fleet runs, i.e. the share of one core used.
@@ -126,6 +126,8 @@ def trial(n: int, trial_s: float, sink_port: int) -> dict[str, Any]:
         "late_fraction": late_frac,
         "max_lag_ms": stats.max_lag_s * 1e3,
         "cpu_s_per_s": cpu_s / wall_s,
+        # vehicles one whole core holds at this cost per vehicle step (steps done, not expected)
+        "cpu_bound_n": n / (cpu_s / max(1, stats.steps) * cfg.physics_hz) if cpu_s > 0 else None,
         "tx_msgs_per_s": sent / trial_s,
         "ok": stats.skipped_steps == 0 and late_frac < LATE_FRACTION_MAX
         and stats.steps >= 0.95 * trial_s * cfg.physics_hz,
@@ -218,11 +220,11 @@ def run() -> dict[str, Any]:
         "vehicles_per_core_loadavg_1m": [round(a, 2) for a in load],  # before, after: shared-machine load
     })
     # The late-step rule measures the machine's scheduling latency too: on a loaded machine a process
-    # that uses 5 % of a core is still woken > 10 ms late. N / (CPU share) at N = GOAL_N is what one
-    # whole core would hold by CPU alone (a lower bound when that run saturated its core).
+    # that uses 5 % of a core is still woken > 10 ms late. The CPU cost per step at N = GOAL_N gives
+    # what one whole core would hold by CPU alone.
     out["vehicles_per_core_at_goal"] = {k: _r(v) for k, v in at_goal.items()}
-    if at_goal["cpu_s_per_s"] > 0:
-        out["vehicles_per_core_cpu_bound"] = int(GOAL_N / at_goal["cpu_s_per_s"])
+    if at_goal["cpu_bound_n"] is not None:
+        out["vehicles_per_core_cpu_bound"] = int(at_goal["cpu_bound_n"])
     passing = [r for r in runs if r["ok"]]
     if passing:
         at = min(passing, key=lambda r: (abs(r["n"] - median_n), -r["n"]))
