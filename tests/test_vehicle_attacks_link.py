@@ -175,7 +175,7 @@ def test_d12_control_port_stats_fit_a_datagram_and_unknown_vehicles_are_errors()
         assert len(reply.encode()) <= REPLY_MAX
         seen |= set(json.loads(reply)["vehicles"])
     assert seen == {str(s) for s in range(1, 121)}
-    for bad in ("restore 99", "cut 99", "get 99 SIM_LINK_CUT", "set 99 SIM_LINK_CUT 0", "stats 99",
+    for bad in ("restore 121", "cut 121", "get 121 SIM_LINK_CUT", "set 121 SIM_LINK_CUT 0", "stats 99",
                 "restore x"):
         assert control_command(fleet, bad).startswith("error "), bad
     assert control_command(fleet, "restore 3") == "ok"  # a known vehicle that is not cut

@@ -26,6 +26,7 @@ def _armed_guided(w: Wire) -> None:
     assert v.arm(True, 0.0, force=True)
     w.link.set_param_local(mav.FS_GCS_ENABL, 1, 0.0)
     w.link.set_param_local(mav.FS_LONG_TIMEOUT, 2.0, 0.0)
+    w.link.set_param_local(mav.SIGNING_REQUIRE, 1, 0.0)  # as the fleet sets it when a key is given
 
 
 # ------------------------------------------------------------------------------------- D2
@@ -76,9 +77,12 @@ def test_d5_one_replay_record_across_the_fleet(fleet_factory: Any, client_factor
     for port in fleet.ports[1:]:
         attacker.send_raw(captured, (LOOPBACK, port))
     deadline = time.monotonic() + 3
-    while fleet.call(lambda: [lk.stats.rx_replay for lk in fleet.fleet.links[1:]]) != [1, 1]:
+    def replays() -> list[int]:
+        return [int(lk.stats.rx_replay) for lk in fleet.fleet.links]
+
+    while fleet.call(replays)[1:] != [1, 1]:
         assert not attacker.messages("AUTOPILOT_VERSION", since=t1), "replayed frame accepted"
-        assert time.monotonic() < deadline, fleet.call(lambda: [lk.stats.rx_replay for lk in fleet.fleet.links])
+        assert time.monotonic() < deadline, fleet.call(replays)
         time.sleep(0.02)
     assert not attacker.messages("AUTOPILOT_VERSION", since=t1)
 

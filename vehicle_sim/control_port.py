@@ -5,11 +5,18 @@ Commands (:func:`control_command`):
 * ``ping`` -> ``pong``;
 * ``set SYSID|* NAME VALUE`` -> ``ok SYSID NAME STORED[; ...]`` (a parameter, out of band);
 * ``get SYSID NAME`` -> ``ok SYSID NAME VALUE``;
-* ``restore [SYSID]`` -> ``ok SYSID...``: SIM_LINK_CUT = 0 for that vehicle (or every cut one);
+* ``restore [SYSID]`` -> ``ok [SYSID...]``: SIM_LINK_CUT = 0 for that vehicle (or every cut one);
+  the restored sysids are listed (none: ``ok``);
 * ``cut SYSID`` -> ``ok SYSID SIM_LINK_CUT 1``;
-* ``stats`` -> JSON of :meth:`vehicle_sim.stats.FleetStats.as_dict`; ``ports`` -> JSON of the ports.
+* ``stats [PAGE]`` -> JSON of :meth:`vehicle_sim.stats.FleetStats.page`: the fleet's counters, the
+  counters summed over every vehicle (``totals``) and the per-vehicle counters of
+  :data:`STATS_PER_PAGE` vehicles (sysid order), with ``page`` and ``pages``; ask ``stats 2`` ... for
+  the rest of a large fleet;
+* ``ports`` -> JSON of the ports.
 
-Errors answer ``error <reason>``; a bad command never stops the fleet. Datagrams from
+Every reply fits one datagram of :data:`REPLY_MAX` bytes (a reply that would not is an error line,
+never a cut JSON). Errors answer ``error <reason>`` -- also a SYSID that is not a fleet vehicle; a bad
+command never stops the fleet. Datagrams from
 non-loopback senders are ignored (the port binds 127.0.0.1 only). Example::
 
     printf 'stats\\n' | nc -u -w1 127.0.0.1 14560
@@ -27,49 +34,80 @@ from vehicle_sim.params import ParamError
 
 if TYPE_CHECKING:
     from vehicle_sim.fleet import Fleet
+    from vehicle_sim.link import VehicleLink
 
-__all__ = ["ControlProtocol", "control_command", "open_control_port"]
+__all__ = ["REPLY_MAX", "STATS_PER_PAGE", "ControlError", "ControlProtocol", "control_command",
+           "open_control_port"]
 
-#: Replies are cut to fit one datagram.
-REPLY_MAX = 65000
+#: Largest reply (bytes): one datagram that every ``nc -u`` reads whole.
+REPLY_MAX = 8192
+#: Vehicles per ``stats`` page (about 1.1 kB of counters each).
+STATS_PER_PAGE = 5
+
+
+class ControlError(ValueError):
+    """A control command that cannot be carried out (its message is the reply's reason)."""
+
+
+def _link(fleet: Fleet, word: str) -> VehicleLink:
+    try:
+        sysid = int(word)
+    except ValueError:
+        raise ControlError(f"bad sysid {word!r}") from None
+    try:
+        return fleet.link(sysid)
+    except KeyError:
+        raise ControlError(f"no vehicle with sysid {sysid}") from None
 
 
 def control_command(fleet: Fleet, line: str) -> str:
     """The reply to one control command (see the module doc)."""
+    try:
+        reply = _command(fleet, line)
+    except (ControlError, ParamError) as exc:
+        return f"error {exc}"
+    if len(reply.encode("utf-8")) > REPLY_MAX:
+        return f"error reply of {len(reply.encode('utf-8'))} bytes does not fit a datagram"
+    return reply
+
+
+def _command(fleet: Fleet, line: str) -> str:
     words = line.split()
     if not words:
         return "error empty command"
-    cmd = words[0].lower()
+    cmd, args = words[0].lower(), words[1:]
     if cmd == "ping":
         return "pong"
-    if cmd == "stats":
-        return json.dumps(fleet.collect_stats().as_dict())
+    if cmd == "stats" and len(args) <= 1:
+        try:
+            page = int(args[0]) if args else 1
+            return json.dumps(fleet.collect_stats().page(page, STATS_PER_PAGE), separators=(",", ":"))
+        except ValueError as exc:
+            raise ControlError(str(exc)) from None
     if cmd == "ports":
         return json.dumps({"vehicles": dict(zip(fleet.sysids, fleet.ports, strict=False)),
                            "control": fleet.control_port})
-    if cmd == "restore":
-        sid = int(words[1]) if len(words) > 1 else None
-        return "ok " + " ".join(str(s) for s in fleet.restore_links(sid))
-    if cmd == "cut" and len(words) == 2:
-        lk = fleet.link(int(words[1]))
+    if cmd == "restore" and len(args) <= 1:
+        sid = _link(fleet, args[0]).sysid if args else None
+        return " ".join(["ok", *(str(s) for s in fleet.restore_links(sid))])
+    if cmd == "cut" and len(args) == 1:
+        lk = _link(fleet, args[0])
         lk.set_param_local(mav.SIM_LINK_CUT, 1.0, fleet.now())
         return f"ok {lk.sysid} {mav.SIM_LINK_CUT} 1"
-    if cmd == "set" and len(words) == 4:
-        targets = fleet.links if words[1] == "*" else [fleet.link(int(words[1]))]
+    if cmd == "set" and len(args) == 3:
+        targets = fleet.links if args[0] == "*" else [_link(fleet, args[0])]
+        try:
+            value = float(args[2])
+        except ValueError:
+            raise ControlError(f"bad value {args[2]!r}") from None
         out = []
         for lk in targets:
-            try:
-                v = lk.set_param_local(words[2], float(words[3]), fleet.now())
-            except ParamError as exc:
-                return f"error {exc}"
-            out.append(f"{lk.sysid} {lk.vehicle.params.spec(words[2]).name} {v:g}")
+            v = lk.set_param_local(args[1], value, fleet.now())
+            out.append(f"{lk.sysid} {lk.vehicle.params.spec(args[1]).name} {v:g}")
         return "ok " + "; ".join(out)
-    if cmd == "get" and len(words) == 3:
-        lk = fleet.link(int(words[1]))
-        try:
-            spec = lk.vehicle.params.spec(words[2])
-        except ParamError as exc:
-            return f"error {exc}"
+    if cmd == "get" and len(args) == 2:
+        lk = _link(fleet, args[0])
+        spec = lk.vehicle.params.spec(args[1])
         return f"ok {lk.sysid} {spec.name} {lk.vehicle.params.get(spec.name):g}"
     return f"error unknown command {line!r}"
 
@@ -91,7 +129,7 @@ class ControlProtocol(asyncio.DatagramProtocol):
             reply = control_command(self.fleet, data.decode("utf-8", errors="replace").strip())
         except Exception as exc:  # a bad command never stops the fleet
             reply = f"error {exc}"
-        self.transport.sendto(reply.encode("utf-8")[:REPLY_MAX], addr)
+        self.transport.sendto(reply.encode("utf-8"), addr)
 
 
 async def open_control_port(fleet: Fleet, port: int) -> asyncio.DatagramTransport:

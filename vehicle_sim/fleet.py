@@ -9,6 +9,12 @@ applies the fleet file's scheduled faults (:class:`vehicle_sim.fault_schedule.Fa
 serves the optional loopback control port (:mod:`vehicle_sim.control_port`) and closes every socket
 in ``finally``. Each vehicle's MAVLink behaviour is its :class:`vehicle_sim.link.VehicleLink`.
 
+Hardening (issue 10): all vehicles share one signing :class:`protocol.link.signing.ReplayRecord`
+(a frame accepted by one vehicle is a replay for the others, as ArduPilot shares one signing-streams
+table between its channels); a receive task handles at most :attr:`Fleet.RX_BATCH` datagrams or
+:attr:`Fleet.RX_SLICE_S` seconds before it yields, so a flood of datagrams cannot hold the physics
+step past its deadline (the excess waits in the bounded queue, or is dropped and counted there).
+
 Link cut (``SIM_LINK_CUT = 1``) is undone out of band only: a ``[[faults]]`` entry with
 ``restore_at_s`` in the fleet file, the control port (``restore 2`` / ``set 2 SIM_LINK_CUT 0``) or
 SIGUSR1 to the process (restores every vehicle), see :meth:`Fleet.restore_links`.
@@ -28,6 +34,7 @@ from protocol import mavlink as mav
 from protocol.link.peers import Addr
 from protocol.link.router import SysidTable
 from protocol.link.scheduler import DeadlineScheduler
+from protocol.link.signing import ReplayRecord
 from protocol.link.udp import UdpBindError, UdpEndpoint, open_udp
 from protocol.mavlink import mavlink2 as ml
 from vehicle_sim import streams
@@ -78,7 +85,11 @@ class Fleet:
     * a target that is not a fleet vehicle is counted ``rx_wrong_target`` on the receiving vehicle,
       and a datagram on a vehicle whose link is cut is dropped there (its radio is down);
     * a message from a merged-port sender targeted at the very vehicle whose socket it reached is
-      handled there and also offered to the others, which drop it as not theirs (``rx_wrong_target``).
+      handled there and also offered to the others, which drop it as not theirs (``rx_wrong_target``);
+    * a merged-port tool (pymavlink ``udpin``, MAVProxy) sends each frame to every vehicle socket it
+      has heard: each vehicle handles the same frame bytes from the same merged-port address once
+      within 0.1 s (mavlink-router's de-duplication, :class:`protocol.link.router.Deduplicator`; the
+      copies are counted ``rx_duplicates``), so one command gives one COMMAND_ACK.
 
     The rule itself is :func:`protocol.link.router.route_of`; the table of vehicles by sysid and of
     the merged-port addresses is a :class:`protocol.link.router.SysidTable`.
@@ -88,6 +99,8 @@ class Fleet:
     """
 
     RX_QUEUE = 4096
+    RX_BATCH = 64
+    RX_SLICE_S = 0.002
     TX_BUFFER_LIMIT = 1 << 20
     RCVBUF = 1 << 20
 
@@ -120,6 +133,8 @@ class Fleet:
         self._stop: asyncio.Event | None = None
         #: The fleet's vehicles by sysid, and the merged-port (fan-out) addresses: the configured outs.
         self._table: SysidTable[VehicleLink] = SysidTable(config.out_addresses())
+        #: One signing replay record for the whole fleet (issue 10 D5).
+        self.replay = ReplayRecord()
         self._t0 = 0.0
 
     # -------------------------------------------------------------------------- set-up
@@ -230,7 +245,7 @@ class Fleet:
                     fleet_id=cfg.fleet_id, physics_dt_s=self.dt, signing_key=self.signing_key,
                     signing_strict=cfg.signing_strict, param_burst=cfg.telemetry.param_burst,
                     peer_timeout_s=cfg.peer_timeout_s, max_peers=cfg.max_peers, wall_clock=self.wall_clock,
-                    link_id=i & 0xFF, coalesce=cfg.telemetry.coalesce,
+                    link_id=i & 0xFF, coalesce=cfg.telemetry.coalesce, replay=self.replay,
                 )
                 try:
                     ep = await open_udp(cfg.bind, port, queue_size=self.RX_QUEUE, counters=link.stats,
@@ -291,15 +306,23 @@ class Fleet:
         raise _Shutdown
 
     async def _rx_loop(self, link: VehicleLink, q: asyncio.Queue[tuple[bytes, Addr]]) -> None:
+        clock, batch, slice_s = self.clock, self.RX_BATCH, self.RX_SLICE_S
         while True:
             data, addr = await q.get()
-            link.handle_datagram(data, addr, self.now())
-            for _ in range(256):  # drain without yielding per datagram, bounded
+            t_start = clock()
+            link.handle_datagram(data, addr, t_start - self._t0)
+            # drain without yielding per datagram, bounded in count and time (the physics comes first)
+            for _ in range(batch):
+                now = clock()
+                if now - t_start > slice_s:
+                    break
                 try:
                     data, addr = q.get_nowait()
                 except asyncio.QueueEmpty:
                     break
-                link.handle_datagram(data, addr, self.now())
+                link.handle_datagram(data, addr, now - self._t0)
+            if not q.empty():
+                await asyncio.sleep(0)
 
     async def _physics_loop(self, sched: DeadlineScheduler) -> None:
         sched.restart()

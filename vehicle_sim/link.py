@@ -7,11 +7,18 @@ maps messages and schedules I/O):
 * in -- :meth:`VehicleLink.handle_datagram` parses one UDP datagram that arrived on the vehicle's
   socket (:class:`protocol.link.frames.DatagramParser`: whole MAVLink 2 frames only, every rejection
   counted); with a :attr:`VehicleLink.router` (the fleet) messages for other fleet vehicles are
-  handed to them (:func:`protocol.link.router.route_of`). :meth:`VehicleLink.receive` then applies
-  the signing policy (:class:`protocol.link.signing.SigningPolicy`), records the sender as a peer
-  (:class:`protocol.link.peers.PeerTable`) and dispatches through the message table
+  handed to them (:func:`protocol.link.router.route_of`). :meth:`VehicleLink.receive` then drops a
+  copy of a frame from a merged-port sender (a configured ``out``) that this vehicle handled already
+  (same bytes from the same address within ``dedup_window_s``,
+  :class:`protocol.link.router.Deduplicator`: pymavlink's ``udpin`` and MAVProxy send each frame to
+  every vehicle socket they heard), applies the signing policy
+  (:class:`protocol.link.signing.SigningPolicy`), admits or refreshes the sender as a peer
+  (:class:`protocol.link.peers.PeerTable`: a refused newcomer's message is dropped, counted
+  ``rx_peer_refused``) and dispatches through the message table
   (:data:`vehicle_sim.handlers.HANDLERS`); a handler's exception is logged and survived, an
-  unhandled message type is logged once.
+  unhandled message type is logged once. With a key and ``SIGNING_REQUIRE = 1`` an *unsigned*
+  HEARTBEAT refreshes its peer but is not dispatched: only signed heartbeats feed the GCS failsafe
+  (issue 10 D2; counted ``rx_heartbeat_unsigned``).
 * out -- frames go through the injected ``send(data, addr)``, checked against the injected
   ``can_send()`` backpressure once per datagram (counted, never queued). A vehicle answers whoever
   sends to it (replies go to the sender's address) and streams to every configured ``out`` plus
@@ -43,8 +50,8 @@ from protocol import mavlink as mav
 from protocol.link.encoder import Encoder
 from protocol.link.frames import DatagramParser
 from protocol.link.peers import Addr, Channel, PeerTable
-from protocol.link.router import Route, Router, route_of, target_system_of
-from protocol.link.signing import SigningPolicy, Verdict
+from protocol.link.router import Deduplicator, Route, Router, route_of, target_system_of
+from protocol.link.signing import ReplayRecord, SigningPolicy, Verdict
 from protocol.mavlink import mavlink2 as ml
 from vehicle_sim import param_protocol, streams
 from vehicle_sim.handlers import HANDLERS, IGNORED_TYPES
@@ -61,6 +68,9 @@ SendFn = Callable[[bytes, Addr], None]
 
 #: Largest coalesced telemetry datagram (bytes): below a 1500-byte MTU with IP/UDP headers.
 DATAGRAM_MAX = 1400
+#: The same frame from the same address within this long (s) is handled once (as mavlink-router).
+DEDUP_WINDOW_S = 0.1
+_HEARTBEAT_ID = ml.MAVLINK_MSG_ID_HEARTBEAT
 
 
 class VehicleLink:
@@ -68,7 +78,9 @@ class VehicleLink:
 
     ``stream_rates_hz``: default rate per message id (0 = off; :func:`vehicle_sim.streams.default_rates_hz`);
     ``wall_clock``: Unix time (SYSTEM_TIME, signing timestamps); fleet times ``t`` are seconds since
-    the fleet started (``time_boot_ms``).
+    the fleet started (``time_boot_ms``). ``replay``: the signing replay record (the fleet shares one
+    between its vehicles); ``amplification_guard``: which peers get heartbeats only until known
+    (:data:`protocol.link.peers.GUARDS`); ``new_peer_rate_hz``/``new_peer_burst``: the newcomer rate limit.
     """
 
     def __init__(
@@ -90,6 +102,11 @@ class VehicleLink:
         link_id: int = 0,
         can_send: Callable[[], bool] | None = None,
         coalesce: bool = True,
+        replay: ReplayRecord | None = None,
+        amplification_guard: str = "remote",
+        new_peer_rate_hz: float = 10.0,
+        new_peer_burst: int = 16,
+        dedup_window_s: float = DEDUP_WINDOW_S,
     ) -> None:
         self.vehicle = vehicle
         self.sysid: int = int(vehicle.sysid)
@@ -113,9 +130,13 @@ class VehicleLink:
         self.encoder = Encoder(self.tx)
         self.parser = DatagramParser(mav.make_codec(self.sysid, mav.VEHICLE_COMPID), self.stats,
                                      count_accepted=False)
-        self.signing = (SigningPolicy(signing_key, strict=signing_strict, wall_clock=wall_clock)
+        self.signing = (SigningPolicy(signing_key, strict=signing_strict, wall_clock=wall_clock,
+                                      replay=replay if replay is not None else ReplayRecord())
                         if signing_key is not None else None)
-        self.peers = PeerTable(outs, max_peers=max_peers, peer_timeout_s=peer_timeout_s)
+        self.peers = PeerTable(outs, max_peers=max_peers, peer_timeout_s=peer_timeout_s,
+                               new_peer_rate_hz=new_peer_rate_hz, new_peer_burst=new_peer_burst,
+                               guard=amplification_guard)
+        self.dedup = Deduplicator(dedup_window_s)
         #: The live channel mapping of :attr:`peers` (outs first, then peers).
         self.channels: dict[Addr, Channel] = self.peers.channels
         self.param_queue = param_protocol.ParamListQueue()
@@ -173,15 +194,21 @@ class VehicleLink:
 
     # ------------------------------------------------------------------------------- input
 
-    def _channel_for(self, addr: Addr, t: float) -> Channel:
-        ch = self.peers.get(addr)
+    def _channel_for(self, addr: Addr, t: float, signed: bool = False) -> Channel | None:
+        """The channel of ``addr`` heard at ``t`` (admitted if new); None when the peer table refuses it."""
+        peers = self.peers
+        ch = peers.get(addr)
         if ch is None:
-            ch, evicted = self.peers.add(addr, t)
+            ch, evicted = peers.admit(addr, t, signed)
+            if ch is None:
+                return None
             if evicted is not None:
+                self.param_queue.drop(evicted.addr)
                 log.info("vehicle %d: forgetting peer %s:%d (peer table full)", self.sysid, *evicted.addr)
             self.schedule.channel_added()
             log.info("vehicle %d: new peer %s:%d", self.sysid, *addr)
-        ch.last_seen_s = t
+        if peers.heard(ch, t, signed):
+            self.schedule.channel_added()  # now known: the streams it asked for start
         return ch
 
     def handle_datagram(self, data: bytes, addr: Addr, t: float) -> None:
@@ -219,30 +246,45 @@ class VehicleLink:
             st.rx_invalid_datagrams += 1
 
     def receive(self, msg: ml.MAVLink_message, addr: Addr, t: float, routed: bool = False) -> bool:
-        """One well-formed MAVLink 2 message from ``addr``, for this vehicle: signing policy, peer
-        bookkeeping, dispatch. ``routed``: it arrived on another fleet vehicle's socket, so this
-        vehicle's link cut applies here (a datagram on its own socket was checked already)."""
+        """One well-formed MAVLink 2 message from ``addr``, for this vehicle: de-duplication, signing
+        policy, peer admission, dispatch (True when it was valid for this vehicle). ``routed``: it
+        arrived on another fleet vehicle's socket, so this vehicle's link cut applies here (a
+        datagram on its own socket was checked already)."""
         st = self.stats
         if routed:
             st.rx_routed_in += 1
             if self.link_cut:
                 st.rx_dropped_link_cut += 1
                 return False
-        if not self._check_signing(msg):
+        known = self.peers.get(addr)
+        if (known is not None and known.is_out
+                and self.dedup.is_duplicate(b"%s:%d|%s" % (addr[0].encode(), addr[1], msg.get_msgbuf()), t)):
+            st.rx_duplicates += 1  # a merged-port tool's copy of a frame this vehicle handled already
+            return True
+        verdict = self._check_signing(msg, addr)
+        if verdict is None:
+            return False
+        signed = verdict is Verdict.SIGNED_OK
+        ch = self._channel_for(addr, t, signed)
+        if ch is None:
+            st.rx_peer_refused += 1
             return False
         st.rx_messages += 1
-        ch = self._channel_for(addr, t)
         ch.src_sysid, ch.src_compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if (not signed and self.signing is not None and msg.get_msgId() == _HEARTBEAT_ID
+                and self._signing_required()):
+            st.rx_heartbeat_unsigned += 1  # with a key only signed heartbeats feed the GCS failsafe
+            return True
         self._dispatch(msg, ch, t)
         return True
 
-    def _check_signing(self, msg: ml.MAVLink_message) -> bool:
-        """This vehicle's signing policy (also for messages routed to it)."""
+    def _check_signing(self, msg: ml.MAVLink_message, addr: Addr) -> Verdict | None:
+        """This vehicle's signing policy (also for messages routed to it): the verdict if accepted."""
         if self.signing is None:
-            return True
-        verdict = self.signing.check(msg, require=self._signing_required())
+            return Verdict.UNSIGNED_ACCEPTED
+        verdict = self.signing.check(msg, require=self._signing_required(), source=addr)
         if verdict.accepted:
-            return True
+            return verdict
         st = self.stats
         if verdict is Verdict.UNSIGNED_REJECTED:
             st.rx_unsigned_rejected += 1
@@ -250,7 +292,7 @@ class VehicleLink:
             st.rx_bad_signature += 1
         else:
             st.rx_replay += 1
-        return False
+        return None
 
     def _signing_required(self) -> bool:
         try:
@@ -379,8 +421,8 @@ class VehicleLink:
 
     def _expire_peers(self, t: float) -> None:
         for ch in self.peers.expire(t):
-            log.info("vehicle %d: peer %s:%d silent for %.0f s, forgotten", self.sysid, *ch.addr,
-                     self.peer_timeout_s)
+            self.param_queue.drop(ch.addr)
+            log.info("vehicle %d: peer %s:%d silent, forgotten", self.sysid, *ch.addr)
 
     # ------------------------------------------------------------------------------- control
 

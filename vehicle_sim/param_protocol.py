@@ -1,8 +1,13 @@
 """The MAVLink parameter protocol of a simulated vehicle: PARAM_REQUEST_LIST/READ, PARAM_SET.
 
 * PARAM_REQUEST_LIST: every parameter as PARAM_VALUE (index order) to the requester, paced by the
-  physics loop: :func:`pump` sends ``param_burst`` values per step (:class:`ParamListQueue`). A
-  new request from the same address restarts its list (the rest of the old one is dropped).
+  physics loop: :func:`pump` sends ``param_burst`` values per step in all (:class:`ParamListQueue`),
+  so parameter traffic costs a bounded time per step whatever the number of requests. The queue
+  keeps *one position per requester* (a new request from the same address restarts its list), at most
+  :data:`MAX_PENDING_LISTS` requesters (the oldest dropped first), and a requester's position is
+  dropped with its channel (evicted or expired peer). A request costs O(1). A limited channel
+  (a guarded peer not known yet, :attr:`protocol.link.peers.Channel.limited`) keeps its position
+  but is served only once known (amplification bound, issue 10 D4).
 * PARAM_REQUEST_READ: one PARAM_VALUE by name, or by index when ``param_index >= 0``; an unknown
   name or index gets no answer (as ArduPilot).
 * PARAM_SET: validated by the vehicle's parameter table; the stored value -- changed or not --
@@ -16,7 +21,8 @@ Values are REAL32 or INT32 (``MAV_PARAM_TYPE``) as the table says, sent as float
 from __future__ import annotations
 
 import logging
-from collections import deque
+from collections import OrderedDict
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from protocol.link.peers import Addr, Channel
@@ -26,8 +32,8 @@ from vehicle_sim.params import ParamError, ParamStore
 if TYPE_CHECKING:
     from vehicle_sim.link import VehicleLink
 
-__all__ = ["ParamListQueue", "on_param_request_list", "on_param_request_read", "on_param_set", "param_value",
-           "pump"]
+__all__ = ["MAX_PENDING_LISTS", "ParamListQueue", "on_param_request_list", "on_param_request_read",
+           "on_param_set", "param_value", "pump"]
 
 log = logging.getLogger("vehicle_sim.params")
 
@@ -48,26 +54,56 @@ def param_value(params: ParamStore, name: str) -> ml.MAVLink_param_value_message
     )
 
 
+#: Requesters with a pending list at most (beyond it the oldest request is dropped).
+MAX_PENDING_LISTS = 16
+
+
 class ParamListQueue:
-    """Pending PARAM_VALUE replies of list requests: (requester address, parameter index), in order."""
+    """Pending PARAM_REQUEST_LIST replies: one position (next index, count) per requester address,
+    served first requester first; a repeated request moves its requester to the back."""
 
-    __slots__ = ("_queue",)
+    __slots__ = ("_pending", "max_lists")
 
-    def __init__(self) -> None:
-        self._queue: deque[tuple[Addr, int]] = deque()
+    def __init__(self, max_lists: int = MAX_PENDING_LISTS) -> None:
+        self.max_lists = max_lists
+        self._pending: OrderedDict[Addr, list[int]] = OrderedDict()  # addr -> [next index, count]
 
     def __len__(self) -> int:
-        return len(self._queue)
+        """The number of PARAM_VALUEs still to send (O(requesters) <= max_lists)."""
+        return sum(count - nxt for nxt, count in self._pending.values())
+
+    def requesters(self) -> list[Addr]:
+        return list(self._pending)
 
     def request(self, addr: Addr, count: int) -> None:
         """``addr`` wants the whole list (indices 0..count-1) after what is queued for others."""
-        self._queue = deque(e for e in self._queue if e[0] != addr)
-        self._queue.extend((addr, i) for i in range(count))
+        self._pending.pop(addr, None)
+        if len(self._pending) >= self.max_lists:
+            self._pending.popitem(last=False)
+        if count > 0:
+            self._pending[addr] = [0, count]
 
-    def pop(self, n: int) -> list[tuple[Addr, int]]:
-        """The next ``n`` (or fewer) pending replies."""
-        q = self._queue
-        return [q.popleft() for _ in range(min(n, len(q)))]
+    def drop(self, addr: Addr) -> None:
+        """Forget ``addr``'s pending list (its channel is gone)."""
+        self._pending.pop(addr, None)
+
+    def pop(self, n: int, eligible: Callable[[Addr], bool] | None = None) -> list[tuple[Addr, int]]:
+        """The next ``n`` (or fewer) pending replies, of ``eligible`` requesters only (others wait)."""
+        out: list[tuple[Addr, int]] = []
+        done: list[Addr] = []
+        for addr, pos in self._pending.items():
+            if len(out) >= n:
+                break
+            if eligible is not None and not eligible(addr):
+                continue
+            take = min(n - len(out), pos[1] - pos[0])
+            out += [(addr, i) for i in range(pos[0], pos[0] + take)]
+            pos[0] += take
+            if pos[0] >= pos[1]:
+                done.append(addr)
+        for addr in done:
+            del self._pending[addr]
+        return out
 
 
 def on_param_request_list(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
@@ -99,9 +135,16 @@ def on_param_set(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: flo
 
 
 def pump(link: VehicleLink) -> None:
-    """Send the next ``param_burst`` values of pending lists (one physics step's share); a value for
-    a requester that is no longer a channel is dropped."""
-    params = link.vehicle.params
-    for addr, i in link.param_queue.pop(link.param_burst):
-        if addr in link.channels:
-            link.send_to(param_value(params, params.name_at(i)), (addr,))
+    """Send the next ``param_burst`` values of pending lists (one physics step's share) to requesters
+    that are channels and not limited; the list of a requester that is no longer a channel is dropped."""
+    params, channels, queue = link.vehicle.params, link.channels, link.param_queue
+    for addr in queue.requesters():
+        if addr not in channels:
+            queue.drop(addr)
+
+    def eligible(addr: Addr) -> bool:
+        ch = channels.get(addr)
+        return ch is not None and not ch.limited
+
+    for addr, i in queue.pop(link.param_burst, eligible):
+        link.send_to(param_value(params, params.name_at(i)), (addr,))

@@ -7,6 +7,10 @@ position stream another GCS relies on. A channel's interval for a stream is its 
 ``[telemetry]``). Deadlines lie on a grid per channel and stream (``next += interval``; a stream
 that fell behind restarts at ``t + interval`` instead of bursting).
 
+Amplification bound (issue 10 D4): a *limited* channel (:attr:`protocol.link.peers.Channel.limited`:
+a guarded peer not known yet) gets the HEARTBEAT stream only; the rates it asked for are kept and
+apply once it is known.
+
 Phasing: a new stream's deadlines are offset per vehicle (:meth:`StreamSchedule.phase`) so a
 fleet's telemetry load is even over the physics steps -- no burst of N position frames every other
 step, nor of N HEARTBEAT/SYS_STATUS frames once a second; HEARTBEAT's first frame still goes out at
@@ -118,7 +122,7 @@ class StreamSchedule:
             due_addrs: list[Addr] = []
             for ch in channels:
                 iv = ch.overrides.get(mid, default)
-                if iv == inf:
+                if iv == inf or (ch.guarded and not ch.known and mid != _HEARTBEAT):
                     continue
                 due = ch.due
                 nd = due.get(mid)

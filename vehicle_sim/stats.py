@@ -29,6 +29,9 @@ class EndpointStats(FrameCounters):
     rx_unsigned_rejected: int = 0
     rx_bad_signature: int = 0
     rx_replay: int = 0
+    rx_duplicates: int = 0  # the same frame from the same source within 0.1 s, handled once (merged port)
+    rx_peer_refused: int = 0  # messages of newcomers refused by the peer table (rate limit, table full)
+    rx_heartbeat_unsigned: int = 0  # unsigned HEARTBEATs not fed to the GCS failsafe (key set)
     rx_dropped_overflow: int = 0  # receive queue full
     rx_dropped_link_cut: int = 0
     rx_unhandled: int = 0
@@ -72,13 +75,37 @@ class FleetStats:
     vehicles: dict[int, EndpointStats] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
+        """Every counter of the fleet and of every vehicle (one page of :meth:`page` with them all)."""
+        return self.page(1, max(1, len(self.vehicles)))
+
+    def totals(self) -> dict[str, int]:
+        """Each vehicle counter summed over the fleet."""
+        out: dict[str, int] = dict.fromkeys(EndpointStats().as_dict(), 0)
+        for v in self.vehicles.values():
+            for k, n in v.as_dict().items():
+                out[k] += n
+        return out
+
+    def pages(self, per_page: int) -> int:
+        return max(1, -(-len(self.vehicles) // per_page))
+
+    def page(self, k: int, per_page: int) -> dict[str, Any]:
+        """The fleet counters, the totals, and the vehicles of page ``k`` (1-based, ``per_page`` each,
+        in sysid order); ValueError for a page out of range."""
+        n = self.pages(per_page)
+        if not 1 <= k <= n:
+            raise ValueError(f"no stats page {k} (pages 1..{n})")
+        sysids = sorted(self.vehicles)[(k - 1) * per_page:k * per_page]
         return {
             "steps": self.steps,
             "routed_messages": self.routed_messages,
             "late_steps": self.late_steps,
             "skipped_steps": self.skipped_steps,
             "max_lag_s": round(self.max_lag_s, 6),
-            "vehicles": {str(k): v.as_dict() for k, v in self.vehicles.items()},
+            "page": k,
+            "pages": n,
+            "totals": self.totals(),
+            "vehicles": {str(s): self.vehicles[s].as_dict() for s in sysids},
         }
 
     def summary(self) -> str:

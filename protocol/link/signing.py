@@ -27,13 +27,25 @@ frame is dropped, as ArduPilot does once signing is on. The vehicle parameter ``
 (set to 1 by the fleet when a key is configured) switches the unsigned-frame rejection at run time;
 a wrong signature or a replay is rejected whatever it says.
 
-Replay protection follows the MAVLink signing spec: the 48-bit timestamp (10 us units since
-2015-01-01 00:00:00 UTC) must grow per (link id, sysid, compid) stream; a new stream is accepted
-if it is no more than one minute behind our own clock. Unlike pymavlink's built-in check, the
-stream's timestamp is only advanced after the signature verified, so a forged frame cannot
-block a genuine stream. The last timestamps live in a :class:`ReplayRecord`; each
-:class:`SigningPolicy` has its own unless one is passed in (several policies, e.g. the vehicles of
-one fleet process, can share one record).
+Replay protection follows the MAVLink signing spec ("Accepting Signed Packets"): the 48-bit
+timestamp (10 us units since 2015-01-01 00:00:00 UTC) must grow per (link id, sysid, compid) stream;
+a new stream is accepted if it is no more than one minute behind our own clock. Two additions:
+
+* the stream's timestamp is only advanced after the signature verified (unlike pymavlink's built-in
+  check), so a forged frame cannot block a genuine stream;
+* a timestamp more than :data:`FUTURE_MAX_TICKS` (60 s) *ahead* of our clock is rejected (counted as a
+  replay) and does not advance the record: one frame stamped a year ahead -- a key holder's clock
+  gone wrong, or a frame signed for later use -- would otherwise lock that stream out until restart.
+
+The last timestamps live in a :class:`ReplayRecord`; each :class:`SigningPolicy` has its own unless
+one is passed in. The fleet shares one record between all its vehicles, as ArduPilot shares one
+``signing_streams`` table between all its channels: a frame accepted by one vehicle is a replay for
+every other. One frame legitimately reaches several endpoints (a GCS sends one signed HEARTBEAT to
+every vehicle; the fleet router fans a merged-port broadcast out): the record therefore accepts the
+*same* timestamp of a stream again at *another* endpoint when it comes from the same source address
+within :data:`COPY_WINDOW_TICKS` (0.1 s) of its first acceptance -- a copy, not a replay. A frame
+captured and sent again later, from another address, or to an endpoint that accepted it already, is
+a replay.
 """
 
 from __future__ import annotations
@@ -45,6 +57,7 @@ import os
 import stat
 import struct
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +65,8 @@ from pathlib import Path
 from protocol.mavlink import mavlink2, signing_timestamp
 
 __all__ = [
+    "COPY_WINDOW_TICKS",
+    "FUTURE_MAX_TICKS",
     "KEY_LEN",
     "NEW_STREAM_MAX_LAG_TICKS",
     "PROTECTED_MSG_IDS",
@@ -74,6 +89,12 @@ SIGNATURE_BLOCK_LEN = 13  # link_id (1) + timestamp (6) + signature (6)
 TICKS_PER_S = 100_000
 #: How far a new stream's timestamp may lag behind our clock (MAVLink spec: one minute).
 NEW_STREAM_MAX_LAG_TICKS = 60 * TICKS_PER_S
+#: How far a timestamp may run ahead of our clock before it is refused (clock skew margin, 60 s).
+FUTURE_MAX_TICKS = 60 * TICKS_PER_S
+#: The same frame (stream, timestamp) from the same source within this many ticks is a copy (0.1 s).
+COPY_WINDOW_TICKS = TICKS_PER_S // 10
+#: Copies remembered at most (the oldest forgotten first: under a flood a copy may read as a replay).
+COPY_MEMO_MAX = 4096
 
 #: Message ids an unsigned frame may not carry when signing is on.
 PROTECTED_MSG_IDS: frozenset[int] = frozenset(
@@ -169,16 +190,18 @@ Stream = tuple[int, int, int]
 class ReplayRecord:
     """The last accepted signing timestamp per stream (link id, sysid, compid).
 
-    :meth:`accept` applies the spec's rule and advances the record; one record may be shared by
-    several :class:`SigningPolicy` objects so that a frame accepted by one of them is a replay for
-    all (one record per fleet process, say). Memory: one entry per stream seen with a valid
-    signature (the key holders only).
+    :meth:`accept` applies the rules of the module docstring and advances the record; one record may
+    be shared by several :class:`SigningPolicy` objects so that a frame accepted by one of them is a
+    replay for all (one record per fleet process). Memory: one entry per stream seen with a valid
+    signature (the key holders only) plus at most :data:`COPY_MEMO_MAX` recent acceptances.
     """
 
-    __slots__ = ("_last",)
+    __slots__ = ("_copies", "_last", "_order")
 
     def __init__(self) -> None:
         self._last: dict[Stream, int] = {}
+        self._copies: dict[tuple[Stream, int, object], set[object]] = {}  # -> endpoints that accepted it
+        self._order: deque[tuple[int, tuple[Stream, int, object]]] = deque()
 
     def __len__(self) -> int:
         return len(self._last)
@@ -187,17 +210,44 @@ class ReplayRecord:
         """The last accepted timestamp of ``stream`` (10 us ticks), None for a new stream."""
         return self._last.get(stream)
 
-    def accept(self, stream: Stream, timestamp: int, now_ticks: int) -> bool:
-        """True (and the record advanced) when ``timestamp`` is fresh for ``stream``: above the last
-        accepted one, or for a new stream at most a minute behind ``now_ticks`` (our clock)."""
+    def accept(self, stream: Stream, timestamp: int, now_ticks: int, source: object = None,
+               endpoint: object = None) -> bool:
+        """True (and the record advanced) when ``timestamp`` is fresh for ``stream``: not more than
+        :data:`FUTURE_MAX_TICKS` ahead of ``now_ticks`` (our clock), and above the last accepted one
+        or, for a new stream, at most a minute behind. ``source`` (the sender's address) and
+        ``endpoint`` (who checks): the same timestamp from the same source within
+        :data:`COPY_WINDOW_TICKS` is a copy, accepted once more by each other endpoint."""
+        if timestamp > now_ticks + FUTURE_MAX_TICKS:
+            return False
         last = self._last.get(stream)
         if last is None:
             if timestamp + NEW_STREAM_MAX_LAG_TICKS < now_ticks:
                 return False
         elif timestamp <= last:
-            return False
+            if source is None or endpoint is None:
+                return False
+            self._expire(now_ticks)
+            seen = self._copies.get((stream, timestamp, source))
+            if seen is None or endpoint in seen:
+                return False
+            seen.add(endpoint)
+            return True
         self._last[stream] = timestamp
+        if source is not None and endpoint is not None:
+            self._remember((stream, timestamp, source), endpoint, now_ticks)
         return True
+
+    def _remember(self, key: tuple[Stream, int, object], endpoint: object, now_ticks: int) -> None:
+        self._expire(now_ticks)
+        if len(self._order) >= COPY_MEMO_MAX:
+            self._copies.pop(self._order.popleft()[1], None)
+        self._copies[key] = {endpoint}
+        self._order.append((now_ticks, key))
+
+    def _expire(self, now_ticks: int) -> None:
+        order, limit = self._order, now_ticks - COPY_WINDOW_TICKS
+        while order and (order[0][0] < limit or order[0][0] > now_ticks + COPY_WINDOW_TICKS):
+            self._copies.pop(order.popleft()[1], None)
 
 
 @dataclass
@@ -218,11 +268,12 @@ class SigningPolicy:
         if len(self.key) != KEY_LEN:
             raise SigningKeyError(f"signing key must be {KEY_LEN} bytes, got {len(self.key)}")
 
-    def check(self, msg: mavlink2.MAVLink_message, require: bool = True) -> Verdict:
+    def check(self, msg: mavlink2.MAVLink_message, require: bool = True, *, source: object = None) -> Verdict:
         """Verdict for one decoded pymavlink message (uses its raw frame ``get_msgbuf()``).
 
         ``require=False`` (the vehicle's ``SIGNING_REQUIRE=0``) accepts unsigned frames of every
-        type; a wrong signature or a replay is rejected whatever ``require`` says.
+        type; a wrong signature or a replay is rejected whatever ``require`` says. ``source``: the
+        sender's address, for the copy rule of :class:`ReplayRecord` (None: no copy is accepted).
         """
         buf = bytes(msg.get_msgbuf())
         signed = (
@@ -241,6 +292,6 @@ class SigningPolicy:
         if not hmac.compare_digest(expected, buf[-6:]):
             return Verdict.BAD_SIGNATURE
         stream = (link_id, msg.get_srcSystem(), msg.get_srcComponent())
-        if not self.replay.accept(stream, ts, signing_timestamp(self.wall_clock())):
+        if not self.replay.accept(stream, ts, signing_timestamp(self.wall_clock()), source, id(self)):
             return Verdict.REPLAY
         return Verdict.SIGNED_OK
