@@ -9,7 +9,9 @@ legitimate GCS on the vehicle's own port sends 1 Hz heartbeats. Then, at the sam
 Figures:
 
 * ``attack_late_steps``: physics steps that ended after their deadline during the attack window
-  (control port ``stats``), with ``attack_steps`` and ``attack_max_lag_ms`` beside it;
+  (control port ``stats``), with ``attack_steps`` and ``attack_max_lag_ms`` beside it, and
+  ``attack_baseline_late_steps`` / ``attack_baseline_steps``: the same count over a window of the
+  same length just before the attack (the machine's own share: other load makes steps late too);
 * ``attack_param_list_s``: from the GCS's PARAM_REQUEST_LIST (sent 1 s into the attack) to its last
   missing PARAM_VALUE (target < 1 s);
 * ``attack_legit_telemetry_hz``: LOCAL_POSITION_NED rate at the GCS over the flood (target 50 +-10 %);
@@ -51,6 +53,8 @@ def run() -> dict[str, Any]:
                 if time.monotonic() > deadline:
                     raise RuntimeError("the fleet did not answer the GCS")
                 time.sleep(0.05)
+            base0 = _stats(ctl)
+            time.sleep(FLOOD_S)  # the baseline window: nothing but the GCS
             before = _stats(ctl)
             req = gcs.encoder.encode(ml.MAVLink_param_request_list_message(1, 1))
             hb = gcs.encoder.encode(ml.MAVLink_heartbeat_message(ml.MAV_TYPE_GCS, ml.MAV_AUTOPILOT_INVALID,
@@ -91,6 +95,8 @@ def run() -> dict[str, Any]:
         return {
             "attack_late_steps": int(after["late_steps"] - before["late_steps"]),
             "attack_steps": int(after["steps"] - before["steps"]),
+            "attack_baseline_late_steps": int(before["late_steps"] - base0["late_steps"]),
+            "attack_baseline_steps": int(before["steps"] - base0["steps"]),
             "attack_max_lag_ms": round(1e3 * float(after["max_lag_s"]), 2),
             "attack_param_list_s": round(list_s, 3),
             "attack_legit_telemetry_hz": round(rate, 2),

@@ -92,14 +92,15 @@ def test_d5_replay_record_shared_by_policies_accepts_a_copy_once_per_endpoint() 
     frame later (or from another address) is."""
     record = ReplayRecord()
     now = 1.8e9
-    p1, p2 = (SigningPolicy(KEY, wall_clock=lambda: now, replay=record) for _ in range(2))
+    p1, p2, p3 = (SigningPolicy(KEY, wall_clock=lambda: now, replay=record) for _ in range(3))
     enc = Encoder(mav.make_codec(255, 190, signing_key=KEY))
     enc.refresh_timestamp(now)
     frame = enc.encode(gcs_heartbeat())
     msg = mav.make_codec(1, 1).parse_buffer(frame)[0]
     assert p1.check(msg, source=GCS_ADDR) is Verdict.SIGNED_OK
     assert p2.check(msg, source=GCS_ADDR) is Verdict.SIGNED_OK  # the same frame at a second endpoint
-    assert p2.check(msg, source=(LOOPBACK, 30000)) is Verdict.REPLAY  # captured and resent
+    assert p2.check(msg, source=GCS_ADDR) is Verdict.REPLAY  # the second endpoint has it already
+    assert p3.check(msg, source=(LOOPBACK, 30000)) is Verdict.REPLAY  # captured and resent elsewhere
 
 
 # ------------------------------------------------------------------------------------- D6
