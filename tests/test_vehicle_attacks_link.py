@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from protocol import mavlink as mav
+from protocol.link.peers import PROBATION_TIMEOUT_S, PeerTable
 from protocol.mavlink import mavlink2 as ml
 from tests.attack_helpers import GCS_ADDR, LOOPBACK, HeartbeatPump, Wire, flood_from_new_ports, gcs_heartbeat
 from tests.conftest import FleetProcess, control
@@ -125,6 +126,26 @@ def test_d3_flood_of_new_ports_does_not_evict_a_known_gcs() -> None:
     assert gcs_ch.overrides  # its stream rates survived
     print(f"D3: {admitted} of 1500 newcomers admitted in 3 s")
     assert admitted <= 3 * 10 + 16
+
+
+def test_d3_peer_policy_signed_newcomers_and_probation() -> None:
+    """A full table of known peers refuses unsigned newcomers but admits a signed one (in place of an
+    unsigned peer); a guarded stranger is forgotten after the short probation timeout."""
+    table = PeerTable(max_peers=2, new_peer_rate_hz=1.0, new_peer_burst=2, guard="all")
+    a, _ = table.admit(_addr(1), 0.0)
+    b, _ = table.admit(_addr(2), 0.0)
+    assert a is not None and b is not None and a.limited
+    assert table.admit(_addr(3), 0.1) == (None, None)  # out of tokens
+    for ch in (a, b):
+        table.heard(ch, 1.0)
+    assert a.known and b.known and not a.limited
+    assert table.admit(_addr(4), 3.0) == (None, None)  # tokens again, but every slot is protected
+    c, evicted = table.admit(_addr(5), 3.0, signed=True)
+    assert c is not None and c.known and evicted in (a, b)
+    d, evicted = table.admit(_addr(6), 9.0)  # the remaining unsigned peer went silent: not protected
+    assert d is not None and evicted is not None and not evicted.signed
+    assert [ch.addr for ch in table.expire(9.0 + PROBATION_TIMEOUT_S + 0.1)] == [_addr(6)]
+    assert table.refused == 2
 
 
 # ------------------------------------------------------------------------------------- D4
