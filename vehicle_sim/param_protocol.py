@@ -5,7 +5,9 @@
   so parameter traffic costs a bounded time per step whatever the number of requests. The queue
   keeps *one position per requester* (a new request from the same address restarts its list), at most
   :data:`MAX_PENDING_LISTS` requesters (the oldest dropped first), and a requester's position is
-  dropped with its channel (evicted or expired peer). A request costs O(1). A limited channel
+  dropped with its channel (evicted or expired peer). A request costs O(1). Known requesters
+  (:attr:`protocol.link.peers.Channel.known`: talking for a while, or signed) are served first, so
+  strangers' requests cannot delay a GCS's list (issue 10 D1). A limited channel
   (a guarded peer not known yet, :attr:`protocol.link.peers.Channel.limited`) keeps its position
   but is served only once known (amplification bound, issue 10 D4).
 * PARAM_REQUEST_READ: one PARAM_VALUE by name, or by index when ``param_index >= 0``; an unknown
@@ -135,16 +137,24 @@ def on_param_set(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: flo
 
 
 def pump(link: VehicleLink) -> None:
-    """Send the next ``param_burst`` values of pending lists (one physics step's share) to requesters
-    that are channels and not limited; the list of a requester that is no longer a channel is dropped."""
+    """Send the next ``param_burst`` values of pending lists (one physics step's share): known
+    requesters first, then the others that are not limited; the list of a requester that is no longer
+    a channel is dropped."""
     params, channels, queue = link.vehicle.params, link.channels, link.param_queue
     for addr in queue.requesters():
         if addr not in channels:
             queue.drop(addr)
 
+    def known(addr: Addr) -> bool:
+        ch = channels.get(addr)
+        return ch is not None and ch.known
+
     def eligible(addr: Addr) -> bool:
         ch = channels.get(addr)
         return ch is not None and not ch.limited
 
-    for addr, i in queue.pop(link.param_burst, eligible):
+    out = queue.pop(link.param_burst, known)  # known requesters (a GCS talking for a while) first
+    if len(out) < link.param_burst:
+        out += queue.pop(link.param_burst - len(out), eligible)
+    for addr, i in out:
         link.send_to(param_value(params, params.name_at(i)), (addr,))
