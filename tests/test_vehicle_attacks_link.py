@@ -128,6 +128,30 @@ def test_d3_flood_of_new_ports_does_not_evict_a_known_gcs() -> None:
     assert admitted <= 3 * 10 + 16
 
 
+def test_d3_refused_newcomers_cost_no_parsing() -> None:
+    """Beyond the newcomer rate a datagram from a new port is dropped before parsing (the costly step)."""
+    w = Wire()
+
+    class Counting:
+        def __init__(self, inner: Any) -> None:
+            self.inner, self.calls = inner, 0
+
+        def parse(self, data: bytes) -> Any:
+            self.calls += 1
+            return self.inner.parse(data)
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self.inner, name)
+
+    counting = Counting(w.link.parser)
+    w.link.parser = counting  # type: ignore[assignment]
+    hb = w.frame(gcs_heartbeat())
+    for i in range(1000):  # 1,000 new ports within 0.1 s
+        w.send(hb, _addr(i), i * 1e-4)
+    assert w.link.stats.rx_peer_refused >= 1000 - 16 - 2
+    assert counting.calls <= 16 + 2, counting.calls
+
+
 def test_d3_peer_policy_signed_newcomers_and_probation() -> None:
     """A full table of known peers refuses unsigned newcomers but admits a signed one (in place of an
     unsigned peer); a guarded stranger is forgotten after the short probation timeout."""

@@ -221,6 +221,12 @@ class VehicleLink:
             st.rx_bytes += len(data)
             st.rx_dropped_link_cut += 1
             return
+        if addr not in self.channels and self._refuse_before_parsing(data, t):
+            st.rx_datagrams += 1
+            st.rx_bytes += len(data)
+            st.rx_peer_refused += 1
+            st.rx_invalid_datagrams += 1
+            return
         parser = self.parser
         msgs = parser.parse(data)
         if parser.saw_mavlink1:
@@ -244,6 +250,16 @@ class VehicleLink:
                 valid += 1
         if valid == 0:
             st.rx_invalid_datagrams += 1
+
+    def _refuse_before_parsing(self, data: bytes, t: float) -> bool:
+        """A newcomer's datagram the peer table would refuse anyway (no admission token left) is
+        dropped before parsing, the costly step (about 36 us of 45 per datagram): a flood of new
+        ports then costs a few us per datagram. A datagram that starts with a signed frame is parsed
+        (a signed newcomer is not rate-limited; its signature is checked)."""
+        if self.signing is not None and len(data) > 2 and data[0] == ml.PROTOCOL_MARKER_V2 \
+                and data[2] & ml.MAVLINK_IFLAG_SIGNED:
+            return False
+        return not self.peers.can_admit(t)
 
     def receive(self, msg: ml.MAVLink_message, addr: Addr, t: float, routed: bool = False) -> bool:
         """One well-formed MAVLink 2 message from ``addr``, for this vehicle: de-duplication, signing

@@ -151,6 +151,13 @@ class PeerTable:
             del self.channels[evicted.addr]
         return self._new(addr, t_s, signed), evicted
 
+    def can_admit(self, t_s: float) -> bool:
+        """True when an unsigned newcomer at ``t_s`` would get past the rate limit (nothing consumed)."""
+        tokens = self._tokens
+        if self._tokens_t is not None and t_s > self._tokens_t:
+            tokens = min(float(self.new_peer_burst), tokens + (t_s - self._tokens_t) * self.new_peer_rate_hz)
+        return tokens >= 1.0
+
     def heard(self, ch: Channel, t_s: float, signed: bool = False) -> bool:
         """Record a valid message from ``ch`` at ``t_s``; True when this made the peer known."""
         ch.last_seen_s = t_s
