@@ -9,7 +9,8 @@ the vehicles' ``SIM_*`` parameters at their times. Offline: :mod:`gcs.offline.si
 file. Both ACEs use the scenario's window and ``integral`` L2 norm.
 
 Output (``--json``): ``{"scenario", "sitl_ace", "offline_ace", "ratio", "entries": {"sitl": {..},
-"offline": {..}}, "live": {tick figures}}``.
+"offline": {..}}, "window_s", "live": {the service's tick figures}, "fleet": {the simulator's physics steps,
+late and skipped}}``.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import asyncio
 import contextlib
 import json
 import os
+import re
 import signal
 import sys
 import tempfile
@@ -43,7 +45,7 @@ def fleet_file_for(cfg: ScenarioConfig, gcs_port: int) -> str:
     """A vehicle-sim fleet file (TOML) that starts the fleet in the scenario's initial condition."""
     h = formation_vectors(cfg)
     e0 = cfg.formation.initial_error
-    offsets = ", ".join(f"[{row[0] + e0[0]!r}, {row[1] + e0[1]!r}]" for row in h)
+    offsets = ", ".join(f"[{float(row[0] + e0[0])!r}, {float(row[1] + e0[1])!r}]" for row in h)
     return (
         f"count = {h.shape[0] + 1}\nbase_port = 0\nouts = [\"127.0.0.1:{gcs_port}\"]\n"
         f"fleet_id = \"compare-{cfg.name}\"\n\n"
@@ -89,9 +91,16 @@ async def _live(cfg: ScenarioConfig, workdir: Path, say: Any) -> dict[str, Any]:
         fleet_file.write_text(fleet_file_for(cfg, port))
         env = dict(os.environ)
         env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-        fleet = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "vehicle_sim.cli", "--config", str(fleet_file),
-            stdout=asyncio.subprocess.DEVNULL, stderr=(workdir / "fleet.stderr").open("wb"), env=env)
+        with (workdir / "fleet.stdout").open("wb") as fout, (workdir / "fleet.stderr").open("wb") as ferr:
+            fleet = await asyncio.create_subprocess_exec(
+                sys.executable, "-m", "vehicle_sim.cli", "--config", str(fleet_file), stdout=fout,
+                stderr=ferr, env=env)
+        exited = asyncio.create_task(fleet.wait())
+        await asyncio.wait({run, exited}, return_when=asyncio.FIRST_COMPLETED)
+        if not run.done():  # the fleet died under the service: say why instead of waiting for a timeout
+            reason = _last_line(workdir / "fleet.stderr") or f"exit code {fleet.returncode}"
+            raise ServiceError(f"the vehicle-sim fleet stopped: {reason}")
+        exited.cancel()
         await run
     finally:
         if not run.done():
@@ -108,7 +117,35 @@ async def _live(cfg: ScenarioConfig, workdir: Path, say: Any) -> dict[str, Any]:
     result = service.result()
     if "ace" not in result:
         raise ServiceError("the live run recorded no ticks")
+    result["fleet"] = fleet_stats(workdir / "fleet.stdout")
     return result
+
+
+_STATS = re.compile(r"steps=(\d+) late=(\d+) skipped=(\d+) max_lag=([\d.]+)ms")
+
+
+def fleet_stats(stdout: Path) -> dict[str, float]:
+    """The fleet's physics figures from its final ``stats:`` line: steps, late and skipped steps, the
+    largest lag (ms). A skipped step is time the vehicles did not fly (a CPU-starved simulator), which
+    shows in the live ACE as a jump of the whole fleet behind its reference."""
+    try:
+        text = stdout.read_text(errors="replace")
+    except OSError:
+        return {}
+    found = list(_STATS.finditer(text))
+    if not found:
+        return {}
+    m = found[-1]
+    return {"steps": int(m.group(1)), "late_steps": int(m.group(2)), "skipped_steps": int(m.group(3)),
+            "max_lag_ms": float(m.group(4))}
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1] if lines else ""
 
 
 def run_compare(args: argparse.Namespace) -> int:
@@ -139,7 +176,8 @@ def run_compare(args: argparse.Namespace) -> int:
         "ratio": sitl["ace"] / offline["ace"] if offline["ace"] else None,
         "window_s": list(cfg.sim.window_s),
         "entries": {"sitl": sitl["entries"], "offline": offline["entries"]},
-        "live": {k: v for k, v in live.items() if k != "link"},
+        "live": {k: v for k, v in live.items() if k not in ("link", "fleet")},
+        "fleet": live.get("fleet", {}),
     }
     if args.json:
         print(json.dumps(out, indent=2))

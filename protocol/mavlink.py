@@ -13,6 +13,7 @@ This module is the codec and the vocabulary of the wire; it opens no socket and 
 from __future__ import annotations
 
 import hashlib
+import operator
 import struct
 import time
 from collections.abc import Callable
@@ -217,13 +218,15 @@ class FrameEncoder:
         self.msgid: int = int(msg_cls.id)
         self.msgname: str = str(msg_cls.msgname)
         self._payload = struct.Struct(msg_cls.unpacker.format)
-        self._wire: tuple[int, ...] | None = None if wire == tuple(range(len(names))) else wire
+        # the constructor -> wire order permutation as one C call (a generator here costs ~3 us a frame)
+        self._wire: Callable[[tuple[float, ...]], tuple[float, ...]] | None = (
+            None if wire == tuple(range(len(names))) else operator.itemgetter(*wire))
         self._crc_extra = bytes([msg_cls.crc_extra])
         self._id_lo, self._id_hi = self.msgid & 0xFFFF, self.msgid >> 16
 
     def pack(self, mav: mavlink2.MAVLink, *fields: float) -> bytes:
         if self._wire is not None:
-            fields = tuple(fields[i] for i in self._wire)
+            fields = self._wire(fields)
         payload = self._payload.pack(*fields)
         plen = len(payload)
         while plen > 1 and payload[plen - 1] == 0:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import operator
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -43,7 +44,7 @@ from protocol.link import (
     open_udp,
     target_system_of,
 )
-from protocol.mavlink import make_codec, mavlink2
+from protocol.mavlink import FrameEncoder, make_codec, mavlink2
 
 __all__ = ["FleetLink", "FleetLinkError", "LinkCounters"]
 
@@ -53,6 +54,14 @@ Addr = tuple[str, int]
 
 RX_QUEUE = 8192
 _TOOL_DEDUP_WINDOW_S = 0.1
+
+#: Message types the link packs with a precomputed struct layout (:class:`protocol.mavlink.FrameEncoder`)
+#: instead of pymavlink's ``msg.pack``: the setpoint of every flown vehicle at the tick rate. The bytes
+#: are the same (tests/test_live_fastpath.py); pack() costs ~25 us a frame here, the fast path ~6 us.
+_FAST_TYPES = (mavlink2.MAVLink_set_position_target_local_ned_message,)
+_SETPOINT_ENCODER = FrameEncoder(mavlink2.MAVLink_set_position_target_local_ned_message)
+_VEHICLE_COMPID = 1
+_FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
 
 
 class FleetLinkError(RuntimeError):
@@ -120,6 +129,9 @@ class FleetLink:
         }
         self.counters = LinkCounters()
         self._tx = Encoder(make_codec(gcs_sysid, gcs_compid, signing_key=signing_key))
+        self._signs = signing_key is not None
+        self._fast: dict[type, tuple[FrameEncoder, Callable[[Any], tuple[Any, ...]]]] = {
+            cls: (FrameEncoder(cls), operator.attrgetter(*cls.fieldnames)) for cls in _FAST_TYPES}
         self._parser = DatagramParser(make_codec(gcs_sysid, gcs_compid), self.counters, count_accepted=False)
         self._signing = (SigningPolicy(signing_key, strict=True, wall_clock=wall_clock)
                          if signing_key else None)
@@ -281,8 +293,43 @@ class FleetLink:
 
     def encode(self, msg: Any) -> bytes:
         """One signed (with a key) frame of ``msg`` with our next sequence number."""
-        self._tx.refresh_timestamp(self.wall_clock())
+        if self._signs:
+            self._tx.refresh_timestamp(self.wall_clock())
+        fast = self._fast.get(type(msg))
+        if fast is not None:
+            enc, fields = fast
+            return self._tx.frame(enc, *fields(msg))
         return self._tx.encode(msg)
+
+    def encode_fields(self, encoder: FrameEncoder, *fields: float) -> bytes:
+        """One frame packed straight from constructor-order ``fields`` (no message object)."""
+        if self._signs:
+            self._tx.refresh_timestamp(self.wall_clock())
+        return self._tx.frame(encoder, *fields)
+
+    def send_setpoint(self, sysid: int, time_boot_ms: int, type_mask: int, pos_ned_m: tuple[float, ...],
+                      vel_ned_mps: tuple[float, ...], acc_ned_mps2: tuple[float, ...], yaw_rad: float
+                      ) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED) to vehicle ``sysid``, packed without a
+        message object: the tick's hot path (the bytes of ``send(sysid, MAVLink_set_position_target..)``)."""
+        view = self.views.get(sysid)
+        main = self._main
+        if view is None or view.addr is None or main is None:
+            self.counters.tx_no_address += 1
+            return False
+        frame = self.encode_fields(
+            _SETPOINT_ENCODER, time_boot_ms & 0xFFFFFFFF, sysid, _VEHICLE_COMPID, _FRAME_LOCAL_NED, type_mask,
+            *pos_ned_m, *vel_ned_mps, *acc_ned_mps2, yaw_rad, 0.0)
+        return self._send_frame(main, frame, view.addr)
+
+    def send_frame(self, sysid: int, frame: bytes) -> bool:
+        """Send an encoded frame (:meth:`encode_fields`) to vehicle ``sysid``; False if not heard yet."""
+        view = self.views.get(sysid)
+        main = self._main
+        if view is None or view.addr is None or main is None:
+            self.counters.tx_no_address += 1
+            return False
+        return self._send_frame(main, frame, view.addr)
 
     def send(self, sysid: int, msg: Any) -> bool:
         """Send ``msg`` to vehicle ``sysid``; False when it was not heard yet or the send failed."""

@@ -27,6 +27,7 @@ Addr = tuple[str, int]
 
 _SAFETY_ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 _MAV_STATE_CRITICAL = 5
+_MODE_NAMES: dict[int, str] = {}
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,13 @@ class VehicleView:
 
     @property
     def mode_name(self) -> str:
-        return "?" if self.mode is None else ardupilot.mode_name(self.mode)
+        m = self.mode
+        if m is None:
+            return "?"
+        name = _MODE_NAMES.get(m)
+        if name is None:  # the enum lookup costs microseconds: once per mode number, not per tick
+            name = _MODE_NAMES[m] = ardupilot.mode_name(m)
+        return name
 
     @property
     def failsafe(self) -> bool:

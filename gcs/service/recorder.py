@@ -36,6 +36,12 @@ class RunRecorder:
 
     def record(self, snap: TickSnapshot) -> None:
         self._t.append(snap.t_s)
+        if snap.error_ne_m is not None and snap.pos_ne_m is not None and snap.slot_ne_m is not None:
+            # the tick's own arrays (fresh per tick, never written again): no per-vehicle loop
+            self._err.append(snap.error_ne_m)
+            self._pos.append(snap.pos_ne_m)
+            self._slot.append(snap.slot_ne_m)
+            return
         self._err.append(np.array([v.error_m for v in snap.vehicles]))
         self._pos.append(np.array([v.pos_ned_m[:2] for v in snap.vehicles]))
         self._slot.append(np.array([v.slot_ne_m for v in snap.vehicles]))

@@ -79,6 +79,7 @@ class SecurityDriver:
     # ------------------------------------------------------------------------------ per tick
     def observe(self, snap: TickSnapshot) -> TickObs:
         vehicles = {}
+        shares = snap.ace_entries.sum(axis=1).tolist()  # one numpy call, not one per vehicle
         for i, v in enumerate(snap.vehicles):
             up = v.link_up
             if not self.reacquire and v.mode != "GUIDED":
@@ -86,7 +87,7 @@ class SecurityDriver:
             vehicles[v.sysid] = VehicleObs(
                 sysid=v.sysid, link_up=up, link_age_s=float(min(v.link_age_s, 1e9)),
                 healthy=up and v.mode == "GUIDED" and not v.failsafe, error_m=v.error_m,
-                ace_entry=float(snap.ace_entries[i].sum()))
+                ace_entry=shares[i])
         return TickObs(snap.t_s, vehicles, snap.ace)
 
     def tick(self, snap: TickSnapshot) -> tuple[Decision, ...]:
