@@ -166,6 +166,11 @@ class Probe:
         #: sysid -> (vehicle time s, north, east, v_north, v_east) of the latest LOCAL_POSITION_NED
         self.pos: dict[int, tuple[float, float, float, float, float]] = {}
         self.mode: dict[int, int] = {}
+        #: sysid -> [(arrival time, custom_mode)] of every autopilot HEARTBEAT
+        self.modes: dict[int, list[tuple[float, int]]] = {}
+        #: sysid -> (north, east) of the latest POSITION_TARGET_LOCAL_NED (the target the vehicle flies)
+        self.target: dict[int, tuple[float, float]] = {}
+        self.targets_seen: dict[int, int] = {}
         self.heard: dict[int, float] = {}
         self.history: deque[tuple[float, int, float, float]] = deque(maxlen=500_000)
         self.types: set[str] = set()
@@ -202,6 +207,10 @@ class Probe:
                             self.errors.append((now, self._errors_locked(self.offsets, self.leader)))
                     elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
                         self.mode[s] = int(m.custom_mode)
+                        self.modes.setdefault(s, []).append((now, int(m.custom_mode)))
+                    elif t == "POSITION_TARGET_LOCAL_NED":
+                        self.target[s] = (float(m.x), float(m.y))
+                        self.targets_seen[s] = self.targets_seen.get(s, 0) + 1
                 self._cond.notify_all()
 
     def formation_errors(self, offsets: dict[int, tuple[float, float]], leader: int = 1) -> dict[int, float]:
@@ -326,3 +335,25 @@ class LossyProxy:
         for s in [self.front, *self.up.values()]:
             s.close()
         self.sel.close()
+
+
+def fleet_stats(port: int) -> dict[str, Any]:
+    """The fleet's counters (control port ``stats``) as a dict; vehicles keyed by sysid (int)."""
+    import json
+
+    data = json.loads(control(port, "stats"))
+    data["vehicles"] = {int(k): v for k, v in data["vehicles"].items()}
+    return dict(data)
+
+
+def serve_config(tmp_path: Path, offsets: dict[int, tuple[float, float]], extra: str = "") -> Path:
+    """A ``gcs serve`` TOML with these formation offsets (sysid -> north/east, m), security off."""
+    rows = ", ".join(f"[{dn}, {de}]" for dn, de in offsets.values())
+    f = tmp_path / "serve.toml"
+    f.write_text(f"[control]\nh = [{rows}]\n[security]\nenabled = false\n{extra}")
+    return f
+
+
+PAPER_OFFSETS = {2: (10.0, 10.0), 3: (20.0, 20.0), 4: (30.0, 30.0), 5: (40.0, 40.0)}
+FORMATION_STARTED = re.compile(r"circle centre \(N, E\) = \((-?[\d.]+), (-?[\d.]+)\) m")
+LINK_LOST = re.compile(r"^gcs t=([\d.]+)s: vehicle (\d+) link lost")

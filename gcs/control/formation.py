@@ -99,6 +99,7 @@ class FormationController:
         dt_s: float,
         do_gain: float = 2.0,
         setpoint_mode: SetpointMode = "reference",
+        max_reference_gap: tuple[float, float] | None = (10.0, 10.0),
     ) -> None:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
@@ -117,6 +118,11 @@ class FormationController:
         self.A1 = check_matrix("A1", A1, (2, 2))
         self.do_gain = float(do_gain)
         self.setpoint_mode: SetpointMode = setpoint_mode
+        if max_reference_gap is not None and not all(g > 0 for g in max_reference_gap):
+            raise ValueError(f"max_reference_gap must be positive (m, m/s), got {max_reference_gap}")
+        #: (position m, velocity m/s) bound of |reference model - estimate| per follower (None: unbounded)
+        self.max_gap: tuple[float, float] | None = None if max_reference_gap is None else (float(max_reference_gap[0]),
+                                                                 float(max_reference_gap[1]))
         self.out = OutputMap.from_plant(plant)
         self.observer = DiscreteObserver.from_plant(plant, L, dt_s)
         self.observer_gain = check_matrix("L", L, (n, np.asarray(plant.C).shape[0]))
@@ -207,9 +213,28 @@ class FormationController:
         self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
         self.xref[0] = self.X @ (self.EA @ v)
         self.xhat = self._observe(self.xhat, u, y, ok)
+        if self.max_gap is not None:
+            self._bound_reference_gap(*self.max_gap)
         self.vhat, self.v = self.dobs.step(self.vhat, v)
         self.k += 1
         return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot)
+
+    def _bound_reference_gap(self, gp: float, gv: float) -> None:
+        """Anti-windup of the followers' reference models: keep each within ``max_gap`` (position m,
+        velocity m/s) of the follower's estimate, moving it back along the gap.
+
+        The law's input is unbounded (the FRFTC gain asks hundreds of N of thrust for a 10 m error), the
+        vehicle is not (0..45 N, |beta| <= 1): integrated open loop under such a ``u`` the reference
+        model runs away from the aircraft (measured: 180 m after 6 s from a 10 m, 25 deg start), and the
+        vehicle's tracking loop chases a point it cannot reach. In normal flight the gap stays well
+        under the bound (0.6 m on the circle) and nothing changes (exact-tracker equivalence holds)."""
+        d = self.xref[1:] - self.xhat[1:]
+        out = self.out
+        pn = np.sqrt(np.sum(np.square(out.position(d)), axis=1))
+        vn = np.sqrt(np.sum(np.square(out.velocity(d)), axis=1))
+        scale = np.minimum(1.0, np.minimum(gp / np.maximum(pn, 1e-12), gv / np.maximum(vn, 1e-12)))
+        if np.any(scale < 1.0):
+            self.xref[1:] = self.xhat[1:] + d * scale[:, None]
 
     def _observe(self, xhat: F64, u: F64, y: F64, ok: F64) -> F64:
         corrected = self.observer.step(xhat, u, y)
