@@ -121,8 +121,8 @@ class FormationController:
         if max_reference_gap is not None and not all(g > 0 for g in max_reference_gap):
             raise ValueError(f"max_reference_gap must be positive (m, m/s), got {max_reference_gap}")
         #: (position m, velocity m/s) bound of |reference model - estimate| per follower (None: unbounded)
-        self.max_gap: tuple[float, float] | None = None if max_reference_gap is None else (float(max_reference_gap[0]),
-                                                                 float(max_reference_gap[1]))
+        self.max_gap: tuple[float, float] | None = (
+            None if max_reference_gap is None else (float(max_reference_gap[0]), float(max_reference_gap[1])))
         self.out = OutputMap.from_plant(plant)
         self.observer = DiscreteObserver.from_plant(plant, L, dt_s)
         self.observer_gain = check_matrix("L", L, (n, np.asarray(plant.C).shape[0]))
