@@ -141,6 +141,7 @@ class FormationController:
         self.xref = np.zeros((V, n))
         self.virtual_leader = False
         self.k = 0
+        self._last_u: F64 | None = None
 
     # ------------------------------------------------------------------------------ set-up
     def _check_graph(self, H: ArrayLike) -> F64:
@@ -217,7 +218,26 @@ class FormationController:
             self._bound_reference_gap(*self.max_gap)
         self.vhat, self.v = self.dobs.step(self.vhat, v)
         self.k += 1
+        self._last_u = u
         return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot)
+
+    def coast(self, steps: int) -> None:
+        """Advance ``steps`` ticks without a measurement or a new law evaluation (ticks the service
+        skipped: a process stalled for longer than its lag limit). The exosystem, the distributed
+        observers, the reference models and the Luenberger predictions move on with the last input held,
+        so the leader's reference stays on the wall clock instead of falling ``steps * dt`` behind the
+        aircraft (at 31 m/s, 0.6 m per skipped 50 Hz tick, kept for good)."""
+        u = self._last_u
+        for _ in range(int(steps)):
+            v = self.v
+            if u is not None:
+                self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
+                self.xhat = self.xhat @ self.Ad.T + u @ self.Bd.T
+            self.vhat, self.v = self.dobs.step(self.vhat, v)
+            self.xref[0] = self.X @ self.v
+            self.k += 1
+        if self.max_gap is not None:
+            self._bound_reference_gap(*self.max_gap)
 
     def _bound_reference_gap(self, gp: float, gv: float) -> None:
         """Anti-windup of the followers' reference models: keep each within ``max_gap`` (position m,

@@ -159,6 +159,7 @@ class FormationLoop:
         self._valid = np.ones(V, dtype=bool)
         self.last: TickOutput | None = None
         self.last_t_s: float | None = None
+        self.coasted = 0  # ticks the controller advanced without a tick (skipped by the service)
 
     # ------------------------------------------------------------------------------ set-up
     def start(self, views: Mapping[int, VehicleView], t_mono_s: float) -> None:
@@ -226,6 +227,11 @@ class FormationLoop:
         numpy step over all vehicles (no per-vehicle arrays or numpy scalars in the loops)."""
         if not self.started:
             raise RuntimeError("FormationLoop.tick before start()")
+        if self.last_t_s is not None:
+            missed = round((t_s - self.last_t_s) / self.dt) - 1
+            if missed > 0:  # the service skipped ticks (a stall): the controller's clock catches up
+                self.ctl.coast(missed)
+                self.coasted += missed
         valid = self._valid
         lt = self.link_timeout_s
         up_state = LinkState.UP
