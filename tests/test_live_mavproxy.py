@@ -121,8 +121,8 @@ def test_mavproxy_on_the_forward_port_sees_five_vehicles_and_sets_one_mode(
         mp.send("vehicle 3")
         mp.send("mode LOITER")
         probe.wait(lambda p: p.mode.get(3) == int(PlaneMode.LOITER), 15.0, "vehicle 3 in LOITER")
-        print(f"MAVProxy detected {detected}; vehicle 3 reported LOITER {time.monotonic() - t_cmd:.1f} s after "
-              "the command")
+        print(f"MAVProxy detected {detected}; vehicle 3 reported LOITER {time.monotonic() - t_cmd:.1f} s "
+              "after the command")
         assert all(probe.mode[s] == int(PlaneMode.GUIDED) for s in (1, 2, 4, 5)), probe.mode
         assert gcs.stop(signal.SIGINT) == 0
         link = json.loads(report.read_text())["link"]

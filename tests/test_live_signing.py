@@ -116,7 +116,8 @@ def test_signed_fleet_flies_rejects_unsigned_setpoints_and_survives_garbage(
                 time.sleep(0.02)  # pacing over 0.4 s: the vehicle gets the chance to fly each one
         _wait_for(lambda: fleet_stats(ctl)["vehicles"][2]["rx_unsigned_rejected"] >= before + 20, 5.0,
                   "20 unsigned frames counted as rejected by vehicle 2")
-        probe.wait(lambda p: p.targets_seen.get(2, 0) >= seen_before + 10, 5.0, "vehicle 2's position targets")
+        probe.wait(lambda p: p.targets_seen.get(2, 0) >= seen_before + 10, 5.0,
+                   "vehicle 2's position targets")
         tn, te = probe.target[2]
         assert abs(tn) < 1000.0 and abs(te) < 1000.0, (tn, te)  # still the ground station's target
         assert probe.mode[2] == int(PlaneMode.GUIDED)
@@ -136,13 +137,14 @@ def test_signed_fleet_flies_rejects_unsigned_setpoints_and_survives_garbage(
                    "3 s of samples after the flood")
         during = [max(e.values()) for t, e in list(probe.errors)[mark:]]
         assert during, "no samples during the flood"
-        print(f"signed: 20 unsigned setpoints rejected; {N_GARBAGE} garbage datagrams in {flood_s:.1f} s, worst "
-              f"formation error during and after {max(during):.2f} m over {len(during)} samples")
+        print(f"signed: 20 unsigned setpoints rejected; {N_GARBAGE} garbage datagrams in {flood_s:.1f} s, "
+              f"worst formation error during and after {max(during):.2f} m over {len(during)} samples")
         assert max(during) < 5.0, gcs.text()
         assert gcs.stop(signal.SIGINT) == 0
         rep = json.loads(report.read_text())
         link = rep["link"]
-        print(f"ground station ticks {rep['ticks']}, late {rep['late_ticks']}, skipped {rep['skipped_ticks']}")
+        print(f"ground station ticks {rep['ticks']}, late {rep['late_ticks']}, "
+              f"skipped {rep['skipped_ticks']}")
         junk_seen = link["rx_invalid_datagrams"] + link["rx_dropped_overflow"]
         print("ground station counters: " + ", ".join(f"{k}={v}" for k, v in link.items() if v))
         # the garbage was seen and refused (the rest dropped by the kernel under load), none accepted

@@ -22,8 +22,8 @@ def test_tlog_reads_in_mavlogdump_with_telemetry_and_setpoints(tmp_path: Path) -
     logs = tmp_path / "logs"
     procs: list[Proc] = []
     try:
-        gcs, port = start_gcs("--config", str(serve_config(tmp_path, PAPER_OFFSETS)), "--listen", "127.0.0.1:0",
-                              "--no-forward", "--tlog-dir", str(logs), "--duration", "4")
+        gcs, port = start_gcs("--config", str(serve_config(tmp_path, PAPER_OFFSETS)), "--listen",
+                              "127.0.0.1:0", "--no-forward", "--tlog-dir", str(logs), "--duration", "4")
         procs.append(gcs)
         fleet, _, _ = start_fleet("--count", "5", "--base-port", "0", "--out", f"127.0.0.1:{port}")
         procs.append(fleet)
