@@ -28,13 +28,13 @@ from pathlib import Path
 from typing import Any
 
 from gcs.links.fleet_link import FleetLinkError
-from gcs.offline.config import Method, ScenarioConfig, ScenarioFileError, load_scenario
+from gcs.offline.config import SCENARIO_DIR, Method, ScenarioConfig, ScenarioFileError, load_scenario
 from gcs.offline.simulator import formation_vectors, prepare_run, simulate
 from gcs.service.config import build_serve_config
 from gcs.service.runner import LiveService, ServiceError
 from gcs.service.scenario import ScenarioPlan
 
-__all__ = ["fleet_file_for", "run_compare"]
+__all__ = ["fleet_file_for", "fleet_stats", "resolve_scenario", "run_compare"]
 
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
@@ -148,9 +148,19 @@ def _last_line(path: Path) -> str:
     return lines[-1] if lines else ""
 
 
+def resolve_scenario(text: str) -> Path:
+    """A scenario path, or a shipped scenario's name (``live_transient``: gcs/scenarios/<name>.toml)."""
+    p = Path(text)
+    if not p.exists() and p.suffix == "" and p.parent == Path("."):
+        shipped = SCENARIO_DIR / f"{text}.toml"
+        if shipped.exists():
+            return shipped
+    return p
+
+
 def run_compare(args: argparse.Namespace) -> int:
     try:
-        cfg = load_scenario(args.scenario)
+        cfg = load_scenario(resolve_scenario(args.scenario))
     except ScenarioFileError as exc:
         print(f"gcs: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
