@@ -10,7 +10,8 @@ file. Both ACEs use the scenario's window and ``integral`` L2 norm.
 
 Output (``--json``): ``{"scenario", "sitl_ace", "offline_ace", "ratio", "entries": {"sitl": {..},
 "offline": {..}}, "window_s", "live": {the service's tick figures}, "fleet": {the simulator's physics steps,
-late and skipped}}``.
+late and skipped}, "valid": false when the simulator skipped physics steps (then the numbers measure the
+machine's load, not the loop), "invalid_reason"}``.
 """
 
 from __future__ import annotations
@@ -189,9 +190,24 @@ def run_compare(args: argparse.Namespace) -> int:
         "live": {k: v for k, v in live.items() if k not in ("link", "fleet")},
         "fleet": live.get("fleet", {}),
     }
+    out["valid"], out["invalid_reason"] = _validity(out["fleet"])
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         print(f"{cfg.name}: SITL ACE {out['sitl_ace']:.3f}, offline ACE {out['offline_ace']:.3f} "
-              f"(ratio {out['ratio']:.3f}) over {cfg.sim.window_s[0]:g}-{cfg.sim.window_s[1]:g} s")
+              f"(ratio {out['ratio']:.3f}) over {cfg.sim.window_s[0]:g}-{cfg.sim.window_s[1]:g} s"
+              + ("" if out["valid"] else f"; NOT COMPARABLE: {out['invalid_reason']}"))
     return 0
+
+
+def _validity(fleet: dict[str, Any]) -> tuple[bool, str | None]:
+    """A run is comparable when the simulator flew all the time: a skipped physics step (the fleet
+    process starved of CPU for more than 0.25 s) freezes every aircraft while its reference moves on, so
+    the leader ends up ``31 m/s x stall`` behind and that error, not the control loop, fills the ACE."""
+    if not fleet:
+        return False, "the fleet's stats line was not found"
+    if fleet.get("skipped_steps", 0) > 0:
+        return False, (f"the simulator skipped {fleet['skipped_steps']} physics steps (largest lag "
+                       f"{fleet.get('max_lag_ms', 0.0):.0f} ms): a CPU-starved machine; run it again on a "
+                       "quiet one")
+    return True, None

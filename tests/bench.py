@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-MODULES = ("tests.bench_synthesis", "tests.bench_control", "tests.bench_vehicle")
+MODULES = ("tests.bench_synthesis", "tests.bench_control", "tests.bench_vehicle", "tests.bench_live")
 
 
 def main(argv: list[str] | None = None) -> int:
