@@ -13,6 +13,10 @@ JSON (:class:`gcs.service.runner.TickStats`):
   the 2 cores of the test machine and its stalls would be measured as the ground station's lateness.
   The graph is the full one, the FRFTC gain certified on the interval its spectrum needs (1 .. N); the
   security schema is off (its tick is measured in bench_security).
+* ``inproc_tick_p50_ms`` / ``inproc_tick_p99_ms`` (wall clock) and ``inproc_tick_cpu_p50_ms`` /
+  ``inproc_tick_cpu_p99_ms`` (CPU time of the thread: what the tick costs when nothing else wants the
+  core): the same tick body in this process on fake, exactly-flying views, sends to a sink socket; on a
+  shared, loaded machine the wall-clock p99 of the real service mostly measures the other processes.
 * ``link_loss_detect_s``: from a vehicle's last frame to the ground station's "link lost" (its own clock,
   ``link_timeout_s`` = 0.25 s), median of 10 timed cuts (``SIM_LINK_CUT_S`` = 0.6 s through the fleet's
   control port); ``link_loss_detect_max_s`` the worst. Goal: within 0.3 s.
@@ -78,6 +82,8 @@ def _link_loss(tmp: Path, cuts: int = 10) -> list[float]:
         procs.append(fleet)
         assert ctl is not None
         gcs.wait_line(FORMATION_STARTED, 30.0)
+        for s in range(1, 6):  # a link that never came up cannot be lost
+            gcs.wait_line(re.compile(rf"^gcs t=[\d.]+s: vehicle {s} link up"), 10.0)
         for k in range(cuts):
             sysid = 2 + k % 4
             mark = len(gcs.out)
@@ -95,6 +101,79 @@ def _link_loss(tmp: Path, cuts: int = 10) -> list[float]:
     return silent
 
 
+def _tick_cost(n: int, ticks: int = 1500) -> tuple[float, float, float, float]:
+    """The service's tick body in this process on fake, exactly-flying views (loopback sends to a sink
+    socket): wall-clock and CPU-time (``thread_time``: without the time other processes took the core)
+    p50/p99 in ms. The same calls as ``LiveService._ticks`` (liveness, FormationLoop.tick, one
+    SET_POSITION_TARGET_LOCAL_NED per vehicle built and sent, the run record)."""
+    import asyncio
+    import gc
+    import math
+    import socket
+
+    import numpy as np
+
+    from gcs.links.vehicle_view import PositionSample
+    from gcs.service.config import build_serve_config
+    from gcs.service.runner import LiveService
+
+    async def main() -> tuple[float, float, float, float]:
+        cfg = build_serve_config({"link": {"listen": "127.0.0.1:0", "forward": None, "tlog_dir": None},
+                                  "fleet": {"followers": list(range(2, n + 1))},
+                                  "control": {"lambda_interval": [0.95, max(5.5, n + 1.0)]},
+                                  "security": {"enabled": False}})
+        svc = LiveService(cfg, say=lambda line: None)
+        await svc.link.open()
+        sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sink.bind(("127.0.0.1", 0))
+        sink.setblocking(False)
+        addr = ("127.0.0.1", sink.getsockname()[1])
+        w, r = math.pi / 20, 200.0
+
+        def feed(t: float) -> None:
+            for i, sid in enumerate(cfg.fleet.sysids):
+                v = svc.link.views[sid]
+                a = w * t
+                v.addr, v.mode, v.heartbeats = addr, 15, 1
+                pos = (r * math.cos(a) - r + 10 * i, r * math.sin(a) + 10 * i, -100.0)
+                vel = (-r * w * math.sin(a), r * w * math.cos(a), 0.0)
+                v.sample = PositionSample(pos, vel, int(t * 1e3), t, t)
+                v.liveness.on_message(t)
+
+        t0 = time.monotonic()
+        feed(t0)
+        feed(t0 + 0.2)
+        t0 += 0.2
+        svc.t0_mono = t0
+        svc.loop.start(svc.link.views, t0)
+        wall: list[float] = []
+        cpu: list[float] = []
+        gc.collect()
+        for k in range(1, ticks + 1):
+            t = t0 + k / cfg.control.rate_hz
+            feed(t)
+            w0, c0 = time.perf_counter(), time.thread_time()
+            svc.link.update_liveness(t)
+            sps, snap = svc.loop.tick(t - t0, t, svc.link.views)
+            for sp in sps:
+                svc.link.send(sp.sysid, svc._setpoint_msg(sp.extrapolated(t), t - t0))
+            svc.recorder.record(snap)
+            cpu.append(time.thread_time() - c0)
+            wall.append(time.perf_counter() - w0)
+            while True:
+                try:
+                    sink.recv(4096)
+                except BlockingIOError:
+                    break
+        svc.link.close()
+        sink.close()
+        wa, ca = np.asarray(wall[100:]) * 1e3, np.asarray(cpu[100:]) * 1e3
+        return (float(np.percentile(wa, 50)), float(np.percentile(wa, 99)), float(np.percentile(ca, 50)),
+                float(np.percentile(ca, 99)))
+
+    return asyncio.run(main())
+
+
 def run() -> dict[str, Any]:
     out: dict[str, Any] = {k: {} for k in ("live_tick_p50_ms", "live_tick_p99_ms", "live_lateness_p50_ms",
                                            "live_lateness_p99_ms", "live_ticks", "live_skipped_ticks")}
@@ -110,6 +189,11 @@ def run() -> dict[str, Any]:
             out["live_lateness_p99_ms"][key] = round(rep["lateness_p99_ms"], 3)
             out["live_ticks"][key] = rep["ticks"]
             out["live_skipped_ticks"][key] = rep["skipped_ticks"]
+        for n in BENCH_FLEETS:
+            w50, w99, c50, c99 = _tick_cost(n)
+            for name, val in (("inproc_tick_p50_ms", w50), ("inproc_tick_p99_ms", w99),
+                              ("inproc_tick_cpu_p50_ms", c50), ("inproc_tick_cpu_p99_ms", c99)):
+                out.setdefault(name, {})[str(n)] = round(val, 3)
         silent = _link_loss(tmp)
     out["link_loss_detect_s"] = round(statistics.median(silent), 4)
     out["link_loss_detect_max_s"] = round(max(silent), 4)
