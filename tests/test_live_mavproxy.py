@@ -50,7 +50,8 @@ class MavProxy:
                                      stderr=subprocess.STDOUT, text=True, cwd=workdir, bufsize=1)
         self.lines: list[str] = []
         self._q: queue.Queue[str] = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
 
     def _read(self) -> None:
         assert self.proc.stdout is not None
@@ -83,6 +84,7 @@ class MavProxy:
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait(5)
+        self._reader.join(5.0)  # it ends at EOF; closing stdout under it would raise in the thread
         for f in (self.proc.stdin, self.proc.stdout):
             if f is not None:
                 f.close()
