@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import math
 import time
@@ -36,7 +37,7 @@ import numpy as np
 from gcs.control import topology as topo
 from gcs.links.fleet_link import FleetLink, FleetLinkError
 from gcs.service.config import ServeConfig
-from gcs.service.formation_loop import FormationLoop, Setpoint, TickSnapshot
+from gcs.service.formation_loop import FormationLoop, TickSnapshot
 from gcs.service.recorder import RunRecorder
 from gcs.service.requests import MessageWaiter, RequestError, arm, set_message_interval, set_mode, set_param
 from gcs.service.scenario import InjectFault, InjectSaturation, ScenarioPlan, SetParam, SetTopology
@@ -46,7 +47,6 @@ if TYPE_CHECKING:
     from gcs.service.bus_bridge import BusBridge
 from protocol import ardupilot, sim_params
 from protocol.link import DeadlineScheduler
-from protocol.mavlink import mavlink2
 from protocol.net import parse_host_port
 
 __all__ = ["LiveService", "ServiceError", "TickStats"]
@@ -349,6 +349,8 @@ class LiveService:
             if self.t0_mono is None:  # the formation's t = 0 is the first tick's deadline
                 self.t0_mono = deadline
                 self.loop.start(views, deadline)
+                gc.collect()  # start-up garbage out, the long-lived objects out of the collector's way
+                gc.freeze()
                 self.say(f"gcs: formation started: leader {self.cfg.fleet.leader}, followers "
                          f"{self.cfg.fleet.followers}, topology {self.loop.topology.name}, circle centre "
                          f"(N, E) = ({self.loop.centre_ne[0]:.1f}, {self.loop.centre_ne[1]:.1f}) m")
@@ -358,8 +360,12 @@ class LiveService:
             self.link.update_liveness(now)
             self._report_links(t_s)
             setpoints, snap = self.loop.tick(t_s, deadline, views)
-            for sp in setpoints:
-                self.link.send(sp.sysid, self._setpoint_msg(sp.extrapolated(self.clock()), t_s))
+            send_t = self.clock()
+            boot_ms = int(t_s * 1000)
+            for sp in setpoints:  # packed without a message object (the tick's hot path)
+                e = sp.extrapolated(send_t)
+                self.link.send_setpoint(e.sysid, boot_ms, _TYPE_MASK, e.pos_ned_m, e.vel_ned_mps,
+                                        e.acc_ned_mps2, e.yaw_rad)
             self.recorder.record(snap)
             self.last_snapshot = snap
             self._run_actions(t_s)
@@ -396,11 +402,6 @@ class LiveService:
         for sink in self.decision_sinks:
             sink(d)
 
-    def _setpoint_msg(self, sp: Setpoint, t_s: float) -> Any:
-        return mavlink2.MAVLink_set_position_target_local_ned_message(
-            int(t_s * 1000) & 0xFFFFFFFF, sp.sysid, ardupilot.VEHICLE_COMPID, mavlink2.MAV_FRAME_LOCAL_NED,
-            _TYPE_MASK, *sp.pos_ned_m, *sp.vel_ned_mps, *sp.acc_ned_mps2, sp.yaw_rad, 0.0)
-
     # ------------------------------------------------------------------------------ scenario
     def _run_actions(self, t_s: float) -> None:
         q = self._pending_actions
@@ -433,7 +434,8 @@ class LiveService:
     def result(self) -> dict[str, Any]:
         """The run's figures: tick statistics, link counters, and the record's ACE."""
         out: dict[str, Any] = {"ticks": self.stats.ticks, "late_ticks": self.stats.late,
-                               "skipped_ticks": self.stats.skipped, **self.stats.percentiles_ms(),
+                               "skipped_ticks": self.stats.skipped, "coasted_ticks": self.loop.coasted,
+                               **self.stats.percentiles_ms(),
                                "link": self.link.counters.as_dict()}
         with contextlib.suppress(ValueError):
             window = self.scenario.window_s if self.scenario is not None else None
