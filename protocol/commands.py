@@ -17,6 +17,7 @@ from typing import Annotated, Any, ClassVar, Final, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from protocol.payload import (
+    MAX_EDGES,
     Edge,
     Payload,
     PayloadError,
@@ -61,7 +62,7 @@ class SetTopologyCmd(_Command):
 
     cmd: Literal["set_topology"] = "set_topology"
     preset: Literal["full", "line"] | None = None
-    edges: list[Edge] | None = Field(default=None, max_length=2000)
+    edges: list[Edge] | None = Field(default=None, max_length=MAX_EDGES)
     pinned: list[Sysid] | None = Field(default=None, max_length=253)
     name: str | None = Field(default=None, min_length=1, max_length=64)
 

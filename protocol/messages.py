@@ -42,6 +42,7 @@ from protocol.commands import (
     decode_command,
 )
 from protocol.payload import (
+    MAX_EDGES,
     MAX_PAYLOAD_BYTES,
     Edge,
     JsonScalar,
@@ -83,7 +84,7 @@ class TopologySnapshot(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     name: str = Field(max_length=64)
-    edges: list[Edge] = Field(default_factory=list, max_length=2000)
+    edges: list[Edge] = Field(default_factory=list, max_length=MAX_EDGES)
     pinned: list[Sysid] = Field(default_factory=list, max_length=254)
     isolated: list[Sysid] = Field(default_factory=list, max_length=254)
     lost: list[Sysid] = Field(default_factory=list, max_length=254)
@@ -155,7 +156,7 @@ class TopologyMsg(Payload):
     name: str = Field(max_length=64)
     n_followers: int = Field(ge=0, le=253)
     follower_sysids: list[Sysid] = Field(max_length=253)
-    edges: list[Edge] = Field(max_length=2000)
+    edges: list[Edge] = Field(max_length=MAX_EDGES)
     pinned: list[Sysid] = Field(max_length=253)
     isolated: list[Sysid] = Field(default_factory=list, max_length=253)
     lost: list[Sysid] = Field(default_factory=list, max_length=253)

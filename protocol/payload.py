@@ -20,7 +20,10 @@ Edge = tuple[Sysid, Sysid]
 JsonScalar = str | int | float | bool | None
 
 #: Largest payload the decoders accept, bytes (commands and telemetry are a few hundred bytes).
-MAX_PAYLOAD_BYTES = 256 * 1024
+#: Most edges an undirected graph over the largest formation (253 followers) can have.
+MAX_EDGES = 253 * 252 // 2
+#: Largest payload decoded: an event holds two graphs, each up to MAX_EDGES edges (~10 bytes each).
+MAX_PAYLOAD_BYTES = 1024 * 1024
 
 
 class PayloadError(ValueError):

@@ -120,3 +120,29 @@ def test_drill_steps_time_order_and_self_ending_link_cut() -> None:
     assert off.delay_s == 6.0 and off.label == "fault_end" and (ardupilot.SIM_FLT_TYPE, 0.0) in off.writes
     (clear,) = drill_steps(ClearDrill(sysid=3))
     assert (ardupilot.SIM_LINK_CUT_S, 0.0) in clear.writes and clear.delay_s == 0.0
+
+
+def test_the_topology_of_a_100_vehicle_full_graph_fits_the_payloads() -> None:
+    """99 followers on the complete graph: 4,851 edges in the topology message and in an event."""
+    top = full(99)
+    followers = tuple(range(2, 101))
+    msg = bm.topology_msg(1.0, 1, top, followers, lost=[], isolated=[], eigenvalues=(1.0,) * 99,
+                          interval=(0.1, 120.0), covered=True, gamma=1.0)
+    assert len(msg.edges) == 99 * 98 // 2
+    assert messages.decode(msg.to_json()) == msg
+    snap = bm.topology_snapshot(top, followers)
+    assert len(snap.edges) == 4851
+
+
+def test_a_publishing_error_never_reaches_the_tick() -> None:
+    """The bridge's callbacks log and count their errors; the service's tick never sees them."""
+    from types import SimpleNamespace
+
+    from gcs.service.bus_bridge import BusBridge
+    from gcs.service.config import build_serve_config
+
+    svc = SimpleNamespace(cfg=build_serve_config({}), security=None)
+    bridge = BusBridge(svc, None, None, wall_clock=lambda: 0.0)  # type: ignore[arg-type]
+    bridge.on_tick(object())  # type: ignore[arg-type]  # not a snapshot: the hook fails inside
+    bridge.on_link(2, "lost", 0.0)
+    assert bridge.errors == {"tick": 1, "link": 1}

@@ -112,6 +112,7 @@ class BusBridge:
         #: (t_s, ACE over every vehicle, ACE over the vehicles in the graph (the schema's)) at ace_hz
         self.ace_timeline: list[tuple[float, float, float | None]] = []
         self.log_errors = 0
+        self.errors: dict[str, int] = {}  # publishing errors by callback (see _guard)
 
     # ------------------------------------------------------------------------------ life cycle
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -165,6 +166,10 @@ class BusBridge:
         return sec.schema.epoch if sec is not None else 0
 
     def on_tick(self, snap: TickSnapshot) -> None:
+        """Tick hook: telemetry at its rates (never raises: see :meth:`_guard`)."""
+        self._guard("tick", self._on_tick, snap)
+
+    def _on_tick(self, snap: TickSnapshot) -> None:
         r = self._rates
         k = snap.k
         bus = self.bus
@@ -229,6 +234,9 @@ class BusBridge:
     # ---------------------------------------------------------------------- service callbacks
     def on_decision(self, d: Decision) -> None:
         """Every decision of the schema (tick, operator, gain): an event, the topology, the ACE."""
+        self._guard("decision", self._on_decision, d)
+
+    def _on_decision(self, d: Decision) -> None:
         now = self._now_s()
         self._publish_event(bm.decision_event(d, self.wall_clock()))
         if d.kind == DecisionKind.LINK_LOST and d.sysid is not None:
@@ -244,6 +252,19 @@ class BusBridge:
 
     def on_link(self, sysid: int, state: str, t_mono_s: float) -> None:
         """The link layer's up/lost verdict for ``sysid`` (clock time ``t_mono_s``)."""
+        self._guard("link", self._on_link, sysid, state, t_mono_s)
+
+    def _guard(self, what: str, fn: Callable[..., None], *args: Any) -> None:
+        """Publishing must never take the flight down: an error here is logged (once per kind) and
+        counted in :attr:`errors`, and the tick goes on."""
+        try:
+            fn(*args)
+        except Exception as exc:
+            self.errors[what] = self.errors.get(what, 0) + 1
+            if self.errors[what] == 1:
+                log.exception("bus bridge: %s failed (%s); the service keeps flying", what, exc)
+
+    def _on_link(self, sysid: int, state: str, t_mono_s: float) -> None:
         svc = self.svc
         if state == "lost":
             lv = svc.link.views[sysid].liveness

@@ -436,7 +436,8 @@ class LiveService:
         out: dict[str, Any] = {"ticks": self.stats.ticks, "late_ticks": self.stats.late,
                                "skipped_ticks": self.stats.skipped, "coasted_ticks": self.loop.coasted,
                                **self.stats.percentiles_ms(),
-                               "link": self.link.counters.as_dict()}
+                               "link": self.link.counters.as_dict(),
+                               "bus_bridge_errors": dict(self.bridge.errors) if self.bridge else {}}
         with contextlib.suppress(ValueError):
             window = self.scenario.window_s if self.scenario is not None else None
             out["ace"] = self.recorder.ace(self.cfg.fleet.sysids, window)
