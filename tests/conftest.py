@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import os
+import queue
 import re
 import signal
 import socket
@@ -157,7 +159,14 @@ def ack_for(command: int) -> Callable[[Any], bool]:
 
 
 class FleetThread:
-    """A :class:`vehicle_sim.fleet.Fleet` running in its own thread and event loop (ephemeral ports)."""
+    """A :class:`vehicle_sim.fleet.Fleet` running in its own thread and event loop (ephemeral ports).
+
+    An exception that ends the fleet's loop is re-raised in the test: at start-up by :meth:`start`,
+    later by :meth:`call`, :meth:`check` and :meth:`stop` (the fixture's teardown). The fixture also
+    asserts, per vehicle, that no message handler and no physics/telemetry step raised (the link
+    counts and survives such exceptions, so only its counters show them); a test that injects
+    failures on purpose declares how many with :meth:`expect_errors`.
+    """
 
     def __init__(self, signing_key: bytes | None = None, **overrides: Any) -> None:
         from vehicle_sim.config import build_config
@@ -170,13 +179,14 @@ class FleetThread:
         self._ready = threading.Event()
         self._error: BaseException | None = None
         self.stats: Any = None
+        self.expected_handler_errors: dict[int, int] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread = threading.Thread(target=self._main, name="fleet", daemon=True)
 
     def _main(self) -> None:
         try:
             self.stats = asyncio.run(self.fleet.run(on_ready=self._on_ready))
-        except BaseException as exc:  # reported to the test thread
+        except BaseException as exc:  # re-raised in the test thread (start, call, check, stop)
             self._error = exc
             self._ready.set()
 
@@ -186,10 +196,28 @@ class FleetThread:
 
     def start(self, timeout: float = 10.0) -> FleetThread:
         self._thread.start()
-        assert self._ready.wait(timeout), "fleet did not start"
-        if self._error is not None:
-            raise self._error
+        assert self._ready.wait(timeout), f"fleet did not start within {timeout} s"
+        self.check()
         return self
+
+    def check(self) -> None:
+        """Re-raise the exception that ended the fleet's loop, if any."""
+        if self._error is not None:
+            raise RuntimeError(f"the fleet thread failed: {self._error!r}") from self._error
+
+    def expect_errors(self, sysid: int, handler_errors: int) -> None:
+        """This test makes vehicle ``sysid``'s message handlers raise ``handler_errors`` times."""
+        self.expected_handler_errors[sysid] = handler_errors
+
+    def error_counts(self) -> dict[int, tuple[int, int]]:
+        """(handler_errors, step_errors) per sysid."""
+        return {lk.sysid: (lk.stats.handler_errors, lk.stats.step_errors) for lk in self.fleet.links}
+
+    def assert_no_errors(self) -> None:
+        bad = {sysid: counts for sysid, counts in self.error_counts().items()
+               if counts != (self.expected_handler_errors.get(sysid, 0), 0)}
+        assert not bad, (f"vehicle link errors (sysid: (handler_errors, step_errors)) {bad}; expected "
+                         f"handler errors {self.expected_handler_errors or 'none'}; see the log")
 
     @property
     def ports(self) -> list[int]:
@@ -197,6 +225,7 @@ class FleetThread:
 
     def call(self, fn: Callable[[], Any], timeout: float = 5.0) -> Any:
         """Run ``fn`` on the fleet's event loop thread and return its result."""
+        self.check()
         assert self._loop is not None
         fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
 
@@ -207,12 +236,17 @@ class FleetThread:
                 fut.set_exception(exc)
 
         self._loop.call_soon_threadsafe(_run)
-        return fut.result(timeout)
+        try:
+            return fut.result(timeout)
+        except concurrent.futures.TimeoutError:
+            self.check()  # the loop died meanwhile: its error, not a timeout
+            raise
 
     def stop(self, timeout: float = 10.0) -> Any:
         self.fleet.request_stop()
         self._thread.join(timeout)
         assert not self._thread.is_alive(), "fleet thread did not stop"
+        self.check()
         return self.stats
 
     def __enter__(self) -> FleetThread:
@@ -225,6 +259,8 @@ class FleetThread:
 
 @pytest.fixture
 def fleet_factory() -> Iterator[Callable[..., FleetThread]]:
+    """Start in-process fleets; teardown stops each, re-raises a fleet-loop error and asserts that no
+    handler or step raised (beyond what the test declared with ``expect_errors``)."""
     started: list[FleetThread] = []
 
     def _make(signing_key: bytes | None = None, **overrides: Any) -> FleetThread:
@@ -233,9 +269,17 @@ def fleet_factory() -> Iterator[Callable[..., FleetThread]]:
         return ft
 
     yield _make
+    failures: list[BaseException] = []
     for ft in started:
-        if ft._thread.is_alive():
-            ft.stop()
+        try:
+            if ft._thread.is_alive():
+                ft.stop()
+            ft.check()
+            ft.assert_no_errors()
+        except BaseException as exc:  # stop every fleet before reporting the first failure
+            failures.append(exc)
+    if failures:
+        raise failures[0]
 
 
 @pytest.fixture
@@ -252,26 +296,76 @@ def client_factory() -> Iterator[Callable[..., MavClient]]:
         c.close()
 
 
-class FleetProcess:
-    """``python -m vehicle_sim.cli ...`` as a subprocess; start-up lines parsed for the ports."""
+class _PipeReader:
+    """Reads a text pipe on a daemon thread: never blocks the test, never fills the pipe."""
 
-    def __init__(self, args: list[str], timeout: float = 20.0) -> None:
+    def __init__(self, pipe: Any, name: str) -> None:
+        self.lines: list[str] = []
+        self.queue: queue.Queue[str | None] = queue.Queue()  # None: end of file
+        self._pipe = pipe
+        self._thread = threading.Thread(target=self._read, name=name, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        try:
+            for line in self._pipe:
+                self.lines.append(line)
+                self.queue.put(line)
+        except (OSError, ValueError):  # closed under us by kill()
+            pass
+        finally:
+            self.queue.put(None)
+
+    def join(self, timeout: float) -> None:
+        self._thread.join(timeout)
+
+    def text(self, start: int = 0) -> str:
+        return "".join(self.lines[start:])
+
+
+class FleetProcess:
+    """``python -m vehicle_sim.cli ...`` as a subprocess; start-up lines parsed for the ports.
+
+    stdout and stderr are read by threads, so the start-up wait honours its deadline even when the
+    process prints nothing, and a process that fails to start is reported with its exit code and
+    its own stderr.
+    """
+
+    def __init__(self, args: list[str], timeout: float = 20.0, program: list[str] | None = None) -> None:
+        """``program`` replaces ``python -m vehicle_sim.cli`` (the fixture's own tests)."""
         env = dict(os.environ)
         env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
         env.setdefault("PYTHONUNBUFFERED", "1")
+        self.args = args
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "vehicle_sim.cli", *args],
+            [*(program or [sys.executable, "-m", "vehicle_sim.cli"]), *args],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO, env=env,
         )
+        assert self.proc.stdout is not None and self.proc.stderr is not None
+        self._out = _PipeReader(self.proc.stdout, "fleet-stdout")
+        self._err = _PipeReader(self.proc.stderr, "fleet-stderr")
         self.ports: dict[int, int] = {}
         self.control_port: int | None = None
         self.lines: list[str] = []
+        if self._wait_ready(timeout):
+            return
+        self.kill()
+        why = (f"exited with code {self.proc.returncode}" if self.proc.returncode is not None
+               and self.proc.returncode >= 0 else f"not ready within {timeout} s (killed)")
+        raise AssertionError(f"fleet process {args} did not start: {why}\nstdout: {self.lines}\n"
+                             f"stderr:\n{self.stderr_text()}")
+
+    def _wait_ready(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
-        assert self.proc.stdout is not None
-        while time.monotonic() < deadline:
-            line = self.proc.stdout.readline()
-            if not line:
-                break
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                line = self._out.queue.get(timeout=remaining)
+            except queue.Empty:
+                return False
+            if line is None:  # stdout closed: the process is gone
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    self.proc.wait(5)
+                return False
             line = line.rstrip("\n")
             self.lines.append(line)
             if (m := STARTUP_RE.match(line)) is not None:
@@ -279,26 +373,32 @@ class FleetProcess:
             elif (m := CONTROL_RE.match(line)) is not None:
                 self.control_port = int(m.group(2))
             elif line.startswith("fleet ready"):
-                return
-        self.kill()
-        raise AssertionError(f"fleet process did not start: {self.lines} {self.stderr_text()}")
+                return True
+        return False
 
     def stderr_text(self) -> str:
-        if self.proc.poll() is None or self.proc.stderr is None:
-            return ""
-        return self.proc.stderr.read()
+        """Everything the process wrote to stderr so far (all of it once it has exited)."""
+        if self.proc.poll() is not None:
+            self._err.join(5)
+        return self._err.text()
 
     def signal(self, sig: int) -> None:
         self.proc.send_signal(sig)
 
     def wait(self, timeout: float) -> tuple[int, str, str]:
-        out, err = self.proc.communicate(timeout=timeout)
-        return self.proc.returncode, out, err
+        """Exit code, stdout after the start-up lines, and all of stderr."""
+        rc = self.proc.wait(timeout)
+        self._out.join(5)
+        self._err.join(5)
+        return rc, self._out.text(len(self.lines)), self._err.text()
 
     def kill(self) -> None:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGKILL)
             self.proc.wait(5)
+        # the readers hit end of file once the process is gone; then the pipes can be closed
+        self._out.join(5)
+        self._err.join(5)
         for f in (self.proc.stdout, self.proc.stderr):
             if f is not None:
                 f.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 import os
 import random
@@ -835,6 +836,8 @@ def test_handler_exception_and_unknown_types_survive(fleet_factory: Any, client_
     def boom(*_a: Any) -> bool:
         raise RuntimeError("injected handler failure")
 
+    fleet.expect_errors(1, 3)  # the teardown check: exactly the three injected failures
+    caplog.set_level(logging.INFO, logger="vehicle_sim")
     fleet.call(lambda: setattr(vehicle, "on_setpoint", boom))
     for _ in range(3):
         c.send(ml.MAVLink_set_position_target_local_ned_message(
@@ -844,7 +847,8 @@ def test_handler_exception_and_unknown_types_survive(fleet_factory: Any, client_
     c.wait_for("LOCAL_POSITION_NED", timeout=1, since=t0 + 0.1)
     st = fleet.fleet.link(1).stats
     assert st.handler_errors == 3 and st.rx_unhandled == 3
-    assert sum("GPS_INPUT" in r.getMessage() for r in caplog.records) <= 1
+    # the unhandled type is logged once per vehicle, not once per message
+    assert sum("GPS_INPUT" in r.getMessage() for r in caplog.records) == 1, caplog.records
 
 
 # ------------------------------------------------------------------- routing (merged port)
