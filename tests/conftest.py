@@ -33,6 +33,18 @@ REPO = Path(__file__).resolve().parent.parent
 LOOPBACK = "127.0.0.1"
 STARTUP_RE = re.compile(r"^vehicle (\d+): sysid (\d+) udp ([\d.]+):(\d+) -> (.*)$")
 CONTROL_RE = re.compile(r"^control: udp ([\d.]+):(\d+)$")
+#: ``make test`` (and so CI) sets FRFTC_REQUIRE_INTEROP=1: a missing interop tool is then a failure
+#: naming it, not a skip that would let the suite pass without running the interop tests.
+REQUIRE_INTEROP_ENV = "FRFTC_REQUIRE_INTEROP"
+
+
+def require_tool(missing: str) -> None:
+    """Skip (or, with FRFTC_REQUIRE_INTEROP=1, fail) when ``missing`` names a missing tool."""
+    if not missing:
+        return
+    if os.environ.get(REQUIRE_INTEROP_ENV, "") not in ("", "0"):
+        pytest.fail(f"{missing} [{REQUIRE_INTEROP_ENV}=1: interop tools are required]", pytrace=False)
+    pytest.skip(missing)
 
 
 class MavClient:

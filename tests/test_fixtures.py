@@ -65,7 +65,7 @@ def test_fleet_process_start_failure_reports_its_stderr() -> None:
     with pytest.raises(AssertionError) as info:
         FleetProcess(["--count", "1", "--bind", "10.0.0.1"])  # refused: loopback only
     text = str(info.value)
-    assert "exited with code 2" in text and "10.0.0.1" in text, text
+    assert "exited with code 2" in text and "is not loopback" in text, text  # its own stderr line
     assert "I/O operation on closed file" not in text
     assert time.monotonic() - t0 < 15
 
@@ -76,5 +76,6 @@ def test_fleet_process_start_timeout_is_honoured() -> None:
     with pytest.raises(AssertionError, match=r"not ready within 1\.0 s"):
         FleetProcess([], timeout=1.0,
                      program=[sys.executable, "-c", "import sys, time; print('x', file=sys.stderr); "
-                              "sys.stderr.flush(); time.sleep(60)"])
+                              "sys.stderr.flush(); time.sleep(20)"])
     assert time.monotonic() - t0 < 8.0
+    # (the process was killed: nothing lingers for 20 s)

@@ -18,15 +18,21 @@ from typing import Any
 
 import pytest
 
-from tests.conftest import LOOPBACK, FleetProcess
+from tests.conftest import LOOPBACK, FleetProcess, require_tool
 
 pytestmark = [pytest.mark.interop, pytest.mark.timeout(90)]
 
 BIN = Path(sys.executable).parent
+PLANE_LOITER, PLANE_GUIDED = 12, 15  # ArduPlane custom modes
 
 
-def _mavproxy_available() -> bool:
-    return importlib.util.find_spec("MAVProxy") is not None and (BIN / "mavproxy.py").exists()
+def _mavproxy_missing() -> str:
+    """Why MAVProxy cannot run here ("" when it can)."""
+    if importlib.util.find_spec("MAVProxy") is None:
+        return "MAVProxy is not installed (pip install --no-deps 'MAVProxy>=1.8.70'; make test does)"
+    if not (BIN / "mavproxy.py").exists():
+        return f"MAVProxy is installed but {BIN / 'mavproxy.py'} is missing"
+    return ""
 
 
 class _Lines:
@@ -64,9 +70,25 @@ class _Lines:
                 return m
 
 
-@pytest.mark.skipif(not _mavproxy_available(),
-                    reason="MAVProxy is not installed (pip install --no-deps MAVProxy)")
+def _tlog_fixed_wing_modes(tlog: Path) -> set[int]:
+    """custom_mode of every fixed-wing HEARTBEAT in the tlog so far (a partial last record is ignored)."""
+    from pymavlink import mavutil
+
+    if not tlog.exists():
+        return set()
+    conn = mavutil.mavlink_connection(str(tlog))
+    try:
+        modes = set()
+        while (m := conn.recv_match(type="HEARTBEAT")) is not None:
+            if m.type == 1:  # MAV_TYPE_FIXED_WING: the vehicle, not MAVProxy's own GCS heartbeat
+                modes.add(int(m.custom_mode))
+        return modes
+    finally:
+        conn.close()
+
+
 def test_mavproxy_detects_reads_params_and_logs(fleet_process_factory: Any, tmp_path: Path) -> None:
+    require_tool(_mavproxy_missing())
     fp: FleetProcess = fleet_process_factory("--count", "1", "--base-port", "0", "--no-out",
                                              "--duration", "80")
     port = fp.ports[1]
@@ -93,7 +115,12 @@ def test_mavproxy_detects_reads_params_and_logs(fleet_process_factory: Any, tmp_
         out.wait(r"GUID_TIMEOUT = 2\.5", timeout=10)
         send("mode LOITER")
         out.wait(r"Mode LOITER", timeout=10)
-        time.sleep(1.5)  # let MAVProxy's log writer flush
+        # MAVProxy's log writer flushes on its own schedule: poll the tlog until it holds the vehicle's
+        # LOITER heartbeat (everything up to the mode change is then on disk)
+        deadline = time.monotonic() + 15
+        while PLANE_LOITER not in (modes := _tlog_fixed_wing_modes(tlog)):
+            assert time.monotonic() < deadline, f"tlog never showed LOITER: modes {sorted(modes)}"
+            time.sleep(0.1)
         send("exit")
         try:
             proc.wait(3)
@@ -118,4 +145,5 @@ def test_mavproxy_detects_reads_params_and_logs(fleet_process_factory: Any, tmp_
     assert dump.returncode == 0, dump.stderr
     hb = [line for line in dump.stdout.splitlines() if "HEARTBEAT" in line and "type : 1," in line]
     assert hb, dump.stdout[:2000]  # MAV_TYPE_FIXED_WING heartbeats from the vehicle
-    assert any("custom_mode : 15" in line for line in hb)  # GUIDED (ArduPlane number)
+    assert any(f"custom_mode : {PLANE_GUIDED}," in line for line in hb)  # GUIDED (ArduPlane number)
+    assert any(f"custom_mode : {PLANE_LOITER}," in line for line in hb)  # after "mode LOITER"

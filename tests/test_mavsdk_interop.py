@@ -29,7 +29,7 @@ import pytest
 
 from protocol import mavlink as mav
 from protocol.mavlink import mavlink2 as ml
-from tests.conftest import LOOPBACK, FleetProcess, MavClient
+from tests.conftest import LOOPBACK, FleetProcess, MavClient, require_tool
 from vehicle_sim.params import PARAM_SPECS
 
 pytestmark = [pytest.mark.interop, pytest.mark.timeout(60)]
@@ -38,7 +38,7 @@ try:  # the binding loads libcmavsdk.so (shipped in the wheel) at import
     import mavsdk  # noqa: F401
 
     MAVSDK_MISSING = ""
-except Exception as exc:  # ImportError, or the library failing to load
+except (ImportError, OSError) as exc:  # not installed, or libcmavsdk.so failing to load (OSError)
     MAVSDK_MISSING = f"mavsdk (MAVSDK's native binding) not importable ({exc!r}): pip install mavsdk==4.1.0"
 
 # ArduPlane custom modes (HEARTBEAT.custom_mode)
@@ -71,9 +71,9 @@ def _distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
     return math.hypot((lat2 - lat1) * k, (lon2 - lon1) * k * math.cos(math.radians(lat1)))
 
 
-@pytest.mark.skipif(bool(MAVSDK_MISSING), reason=MAVSDK_MISSING or "-")
 def test_mavsdk_discovers_reads_telemetry_params_and_acts(
         fleet_process_factory: Any, client_factory: Any) -> None:
+    require_tool(MAVSDK_MISSING)
     from mavsdk import (
         Autopilot,
         ComponentType,
