@@ -25,7 +25,8 @@ $(STAMP): pyproject.toml
 	@echo "[make]   numpy scipy cvxpy clarabel pydantic pymavlink eclipse-zenoh matplotlib pytest hypothesis"
 	@echo "[make]   mavsdk ruff mypy ... (about 90 s on a fresh machine; one line per package fetched)"
 	$(PY) -m pip install --progress-bar off -e '.[test]' | $(PIP_LOG)
-	@echo "[make] installing MAVProxy (no deps: its extras vtk, opencv, wx are not needed headless)"
+	@echo "[make] installing MAVProxy (no deps: it requires vtk, opencv and shapely, about 220 MB, for map"
+	@echo "[make]   and 3D modules a headless run never loads; what it imports is in the test extra)"
 	$(PY) -m pip install --progress-bar off --no-deps 'MAVProxy>=1.8.70' | $(PIP_LOG)
 	touch $(STAMP)
 	@echo "[make] $(VENV) is ready"
@@ -33,17 +34,21 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/gcs offline table3 --out $(OUT)/table3
 
+# -n 2: pytest-xdist on two workers (the suite takes about half as long as serially); -rs lists any
+# skip with its reason, and FRFTC_REQUIRE_INTEROP=1 turns the interop skips (MAVProxy or MAVSDK
+# missing) into failures naming the tool. PYTEST_ARGS narrows a run: make test PYTEST_ARGS='-k mavproxy'.
+PYTEST_ARGS ?=
 test: $(STAMP)
 	$(VENV)/bin/ruff check gcs vehicle_sim protocol tests
-	$(VENV)/bin/mypy gcs vehicle_sim protocol
-	$(PY) -m pytest -q
+	$(VENV)/bin/mypy gcs vehicle_sim protocol tests
+	FRFTC_REQUIRE_INTEROP=1 $(PY) -m pytest -q -rs -n 2 $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(PY) -m tests.bench --out bench.json
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check gcs vehicle_sim protocol tests
-	$(VENV)/bin/mypy gcs vehicle_sim protocol
+	$(VENV)/bin/mypy gcs vehicle_sim protocol tests
 
 clean:
 	rm -rf $(VENV) $(OUT) bench.json .pytest_cache .mypy_cache .ruff_cache

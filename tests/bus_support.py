@@ -177,7 +177,8 @@ class Router:
         self.ready_line = self.proc.stdout.readline().strip()
         if not self.ready_line.startswith("gcs router: ready"):
             self.proc.kill()
-            raise AssertionError(f"router did not start: {self.ready_line!r} {self.proc.stderr.read()}")
+            err = self.proc.stderr.read() if self.proc.stderr is not None else ""
+            raise AssertionError(f"router did not start: {self.ready_line!r} {err}")
 
     def kill(self) -> None:
         self.proc.send_signal(signal.SIGKILL)

@@ -301,11 +301,11 @@ class LossyProxy:
                     pass
             timeout = 0.002 if self.pending else 0.05
             for key, _ in self.sel.select(timeout):
-                sock = key.fileobj
-                assert isinstance(sock, socket.socket)
+                rsock = key.fileobj
+                assert isinstance(rsock, socket.socket)
                 while True:
                     try:
-                        data, addr = sock.recvfrom(65535)
+                        data, addr = rsock.recvfrom(65535)
                     except (BlockingIOError, OSError):
                         break
                     if key.data is None:  # from a vehicle: on to the ground station via its own socket

@@ -70,10 +70,11 @@ def test_every_payload_reaches_a_subscriber_in_another_process(loop: LoopThread,
                 loop.call(lambda: bus.publish_state(state(2)))
                 return probe.samples(m.STATE_SCHEMA)
             wait_until(warm, 15, "a first state at the probe", step=0.05)
-            sent = [state(3, 1.0), ACE, TOPOLOGY, LINK, event(0)]
-            loop.call(lambda: (bus.publish_state(sent[0]), bus.publish_ace(ACE),
+            st3, ev0 = state(3, 1.0), event(0)
+            sent: list[m.Payload] = [st3, ACE, TOPOLOGY, LINK, ev0]
+            loop.call(lambda: (bus.publish_state(st3), bus.publish_ace(ACE),
                                bus.publish_topology(TOPOLOGY), bus.publish_link(LINK),
-                               bus.publish_event(sent[4])))
+                               bus.publish_event(ev0)))
             expect = {keys.state(FID, 3): sent[0], keys.ace(FID): ACE, keys.topology(FID): TOPOLOGY,
                       keys.link(FID, 3): LINK, keys.event(FID): sent[4]}
 
@@ -138,7 +139,7 @@ def test_a_burst_of_2000_events_arrives_complete(loop: LoopThread, tmp_path: Pat
         assert st.reliable_dropped == 0 and st.put_errors == 0
         assert publish_s < 5.0, "publishing from the loop must not wait for zenoh"
         # events wait for a congested link (BLOCK), states give way (DROP)
-        pubs = bus._publishers  # type: ignore[attr-defined]
+        pubs = bus._publishers
         assert pubs[keys.event(FID)].congestion_control == zenoh.CongestionControl.BLOCK
         assert pubs[keys.state(FID, 2)].congestion_control == zenoh.CongestionControl.DROP
     finally:

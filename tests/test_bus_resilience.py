@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import functools
 import signal
 import socket
 import subprocess
@@ -26,6 +27,12 @@ from tests.bus_support import REPO, LoopThread, Probe, Router, endpoint, env, fr
 from tests.test_bus import event, state
 
 FID = "t-res"
+
+
+def _publish_both(bus: Bus, i: int) -> None:
+    """One event and one state, numbered ``i`` (run on the bus's loop thread)."""
+    bus.publish_event(event(i))
+    bus.publish_state(_state(2, i))
 
 
 def _ok(cmd: m.Command) -> m.CommandReply:
@@ -50,7 +57,7 @@ def test_listen_port_taken_keeps_the_loop_running_and_logs_events(tmp_path: Path
                 bus.start(lt.loop, _ok)
                 start_s = time.perf_counter() - t0
                 for i in range(20):
-                    lt.call(lambda i=i: (bus.publish_event(event(i)), bus.publish_state(_state(2, i))))
+                    lt.call(functools.partial(_publish_both, bus, i))
                 wait_until(lambda: bus.status().open_failures >= 3, 10, "three failed opens")
                 ticks = lt.ticks
                 wait_until(lambda: lt.ticks >= ticks + 25, 5, "the loop to keep ticking")
@@ -84,7 +91,7 @@ def test_router_not_there_yet_the_bus_connects_when_it_comes(tmp_path: Path) -> 
             try:
                 bus.start(lt.loop, _ok)
                 for i in range(10):
-                    lt.call(lambda i=i: bus.publish_event(event(i)))
+                    lt.call(functools.partial(bus.publish_event, event(i)))
                 wait_until(lambda: bus.status().session_open, 10, "the peer session (opens without a router)")
                 ticks = lt.ticks
                 wait_until(lambda: lt.ticks >= ticks + 10, 5, "the loop to keep ticking")
@@ -138,7 +145,7 @@ def test_router_killed_and_restarted_publishing_resumes(tmp_path: Path) -> None:
                 wait_until(lambda: not bus.status().connected, 15, "the bus to notice the router is gone")
                 late = lt.max_late_s
                 for i in range(100, 150):  # published while there is no router
-                    lt.call(lambda i=i: (bus.publish_event(event(i)), bus.publish_state(_state(2, i))))
+                    lt.call(functools.partial(_publish_both, bus, i))
                 ticks = lt.ticks
                 wait_until(lambda: lt.ticks >= ticks + 10, 5, "the loop to keep ticking")
                 assert lt.max_late_s < max(0.5, late + 0.25)

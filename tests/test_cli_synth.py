@@ -9,7 +9,7 @@ import pytest
 from gcs import cli
 
 
-def test_wider_interval_needs_a_wider_disk(capsys) -> None:  # type: ignore[no-untyped-def]
+def test_wider_interval_needs_a_wider_disk(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["synth", "--lambda-lo", "0.05", "--lambda-hi", "8"]) == 1
     assert "infeasible" in capsys.readouterr().err
     rc = cli.main(["synth", "--json", "--lambda-lo", "0.05", "--lambda-hi", "8",
@@ -22,7 +22,7 @@ def test_wider_interval_needs_a_wider_disk(capsys) -> None:  # type: ignore[no-u
     assert all(p["max_real_pole"] < -0.03 for p in doc["recheck"])
 
 
-def test_bad_gain_bound_is_a_usage_error(capsys) -> None:  # type: ignore[no-untyped-def]
+def test_bad_gain_bound_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["synth", "--decay-rate", "5", "--max-rate", "1"]) == 2
     assert "--decay-rate/--max-rate" in capsys.readouterr().err
 

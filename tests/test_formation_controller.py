@@ -142,13 +142,13 @@ def test_live_loop_with_the_vehicle_model_matches_offline_ace(mode: str, rel: fl
         out = ctl.step(pos, np.ones(len(planes), bool))
         errs[k] = out.error
         for i, v in enumerate(planes):
-            sp = Setpoint((*map(float, out.sp_pos[i]), -100.0), (*map(float, out.sp_vel[i]), 0.0),
-                          (*map(float, out.sp_acc[i]), 0.0))
+            (pn, pe), (vn, ve), (an, ae) = (map(float, a[i]) for a in (out.sp_pos, out.sp_vel, out.sp_acc))
+            sp = Setpoint((pn, pe, -100.0), (vn, ve, 0.0), (an, ae, 0.0))
             assert v.on_setpoint(sp, k * dt)
         for j in (1, 2):
             for v in planes:
                 v.step(k * dt + j * 0.01, 0.01)
-    live_ace = float(ace_mod.ace_value(ace_mod.l2_entries(t, errs, tuple(cfg.sim.window_s))))
+    live_ace = float(ace_mod.ace_value(ace_mod.l2_entries(t, errs, cfg.sim.window_s)))
     assert live_ace == pytest.approx(off_row["ace"], rel=rel), (live_ace, off_row["ace"])
     print(f"{mode}: live ACE {live_ace:.3f}, offline {off_row['ace']:.3f}")
     assert float(np.max(np.abs(errs[-50:]))) < 0.05  # converged on the circle

@@ -17,8 +17,8 @@ def _hb() -> ml.MAVLink_heartbeat_message:
     return ml.MAVLink_heartbeat_message(ml.MAV_TYPE_GCS, ml.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
 
 
-def _parser(**kw: bool) -> DatagramParser:
-    return DatagramParser(mav.make_codec(1, 1), **kw)
+def _parser(count_accepted: bool = True) -> DatagramParser:
+    return DatagramParser(mav.make_codec(1, 1), count_accepted=count_accepted)
 
 
 def test_well_formed_frames_of_one_datagram_are_returned_in_order() -> None:
@@ -133,6 +133,6 @@ def test_an_exception_inside_pymavlink_counts_as_bad_data() -> None:
     def boom(data: bytes) -> None:
         raise IndexError("hostile input")
 
-    p.codec.parse_buffer = boom  # type: ignore[method-assign]
+    p.codec.parse_buffer = boom
     assert p.parse(b"\xfd\x01") == []
     assert (p.counters.rx_bad_data, p.counters.rx_invalid_datagrams) == (1, 1)

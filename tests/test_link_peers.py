@@ -125,4 +125,4 @@ def test_rate_over_the_last_second_and_age() -> None:
 def test_link_quality_rejects_bad_parameters() -> None:
     for kw in ({"window_s": 0.0}, {"reorder_window": 0}, {"reorder_window": 200}, {"resync_after_s": -1.0}):
         with pytest.raises(ValueError):
-            LinkQuality(**kw)  # type: ignore[arg-type]
+            LinkQuality(**kw)

@@ -13,6 +13,7 @@ import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -133,7 +134,7 @@ def test_lossy_link_20_percent_drop_and_jitter_holds_the_formation(tmp_path: Pat
     offsets = dict(PAPER_OFFSETS)
     offsets[3] = (30.0, 20.0)
     cfg = _config(tmp_path, offsets)
-    runs = {}
+    runs: dict[str, tuple[Proc, Probe, list[Any]]] = {}
     proxy = None
     try:
         for name in ("clean", "lossy"):

@@ -81,7 +81,7 @@ def test_readme_example_decodes_and_encodes_back(name: str) -> None:
 
 
 def test_every_payload_model_has_an_example() -> None:
-    covered = {t.SCHEMA for t in EXAMPLE_TYPES.values()}
+    covered = {str(t.SCHEMA) for t in EXAMPLE_TYPES.values()}  # type: ignore[attr-defined]
     assert covered == {*m.MODELS_BY_SCHEMA, m.CMD_SCHEMA}
     assert {type(m.decode(EXAMPLES[n])).__name__ for n in EXAMPLES} >= {
         c.__name__ for c in commands.COMMAND_MODELS.values()}
@@ -91,7 +91,8 @@ def test_round_trip_of_python_built_models() -> None:
     snap = m.TopologySnapshot(name="full", edges=[(2, 3)], pinned=[2], isolated=[4])
     built: list[m.Payload] = [
         m.StateMsg(formation_id="f", sysid=1, role="leader", t_s=0.0, unix_time_s=1.0, mode="LOITER",
-                   armed=False, status="lost", link_up=False, link_age_s=None, pos_ned_m=(0, 0, 0),
+                   armed=False, status="lost",  # type: ignore[arg-type]  # lower case on purpose
+                   link_up=False, link_age_s=None, pos_ned_m=(0, 0, 0),
                    vel_ned_mps=(0, 0, 0), slot_ned_m=(0, 0), error_m=(0, 0)),
         m.AceMsg(t_s=1, window_s=5, ace=0, threshold=0, entries={}),
         m.TopologyMsg(t_s=0, epoch=0, name="none", n_followers=0, follower_sysids=[], edges=[], pinned=[],
@@ -108,7 +109,8 @@ def test_round_trip_of_python_built_models() -> None:
     for msg in built:
         assert type(msg).from_json(msg.to_json()) == msg
         assert m.decode(msg.to_json()) == msg
-    assert built[0].status == "LOST"  # the security schema's lower-case status is accepted
+    # the security schema's lower-case status is accepted
+    assert isinstance(built[0], m.StateMsg) and built[0].status == "LOST"
 
 
 def _cmd(**fields: object) -> str:
@@ -239,7 +241,7 @@ def test_telemetry_field_errors_name_the_field() -> None:
 def test_models_are_frozen_and_refuse_non_finite_numbers() -> None:
     msg = m.LinkMsg(sysid=4, up=True, age_s=0.1, rate_hz=10, loss_fraction=0)
     with pytest.raises(ValidationError):
-        msg.up = False  # type: ignore[misc]
+        msg.up = False
     with pytest.raises(ValidationError, match="finite"):
         m.AceMsg(t_s=float("nan"), window_s=1, ace=0, threshold=1)
     with pytest.raises(ValidationError, match="finite"):

@@ -255,4 +255,4 @@ def test_config_validation_messages(tmp_path: Any) -> None:
     with pytest.raises(ScenarioFileError, match="cannot read"):
         load_scenario(tmp_path / "missing.toml")
     with pytest.raises(Exception, match="frozen"):
-        _cfg().name = "y"  # type: ignore[misc]
+        _cfg().name = "y"

@@ -72,7 +72,7 @@ def test_fig12_shows_bounds_and_applied_input(table3_batches: list[BatchResult],
 def test_bounds_are_drawn_from_the_saturation_start(table3_batches: list[BatchResult]) -> None:
     b, i = _find(table3_batches, "FRFTC", "3&6")
     ax = plots.inputs_figure(b, i, 1).axes[0]
-    bound = [ln for ln in ax.get_lines() if ln.get_label().startswith("saturation bound")]
+    bound = [ln for ln in ax.get_lines() if str(ln.get_label()).startswith("saturation bound")]
     assert bound and min(float(np.min(ln.get_xdata())) for ln in bound) >= 20.0 - 1e-9
 
 
@@ -97,7 +97,7 @@ def test_log_axis_has_no_artificial_floor(figure_batches: list[BatchResult]) -> 
     b, i = _find(figure_batches, "FRFTC", "fig13")
     fig = plots.event_figure(b, i)
     ax = fig.axes[1]
-    leader = next(ln for ln in ax.get_lines() if ln.get_label().startswith("Leader"))
+    leader = next(ln for ln in ax.get_lines() if str(ln.get_label()).startswith("Leader"))
     y = np.asarray(leader.get_ydata(), dtype=float)
     assert np.nanmedian(y[len(y) // 2 :]) < 5e-5
     assert ax.get_ylim()[0] < np.nanmedian(y[len(y) // 2 :])  # the leader's line is in view
@@ -115,7 +115,7 @@ def test_fig14_compares_cut_and_no_cut(figure_batches: list[BatchResult]) -> Non
     # each panel holds its own run: without the cut F1-F3 end ~370 m off, with it ~0.2 m
     ends = []
     for ax in err_axes:
-        f13 = next(ln for ln in ax.get_lines() if ln.get_label().startswith("Followers 1-3"))
+        f13 = next(ln for ln in ax.get_lines() if str(ln.get_label()).startswith("Followers 1-3"))
         ends.append(float(np.asarray(f13.get_ydata())[-1]))
     assert ends[0] > 100.0 and ends[1] < 1.0, ends
 

@@ -133,7 +133,7 @@ def test_bad_time_raises_and_changes_nothing(t: object) -> None:
 def test_a_bool_is_not_a_time() -> None:
     s = make(line(4))
     with pytest.raises(SecurityInputError, match="t_s: expected a number"):
-        s.isolate(True, 3)  # type: ignore[arg-type]
+        s.isolate(True, 3)
     assert s.status(3) is Status.ACTIVE
 
 

@@ -326,7 +326,7 @@ def test_spectrum_outside_the_interval_requests_a_resynthesis_then_gain_updated(
     # the star's centre lost: bridged to the path 2-3-4, line(3)'s 0.198 < 0.2
     assert d.kind is K.LINK_LOST and not d.covered and not s.covered
     lo = 0.95 * float(line(3).eigenvalues()[0])
-    assert d.actions == (Resynthesize(pytest.approx(lo), 4.8),)  # type: ignore[arg-type]
+    assert d.actions == (Resynthesize(pytest.approx(lo), 4.8),)
     assert s.pending_interval == pytest.approx((lo, 4.8)) and "OUTSIDE" in d.reason
     check_decision(d, s)
     g = s.gain_updated(1.0, lo, 4.8)

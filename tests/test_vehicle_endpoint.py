@@ -15,6 +15,7 @@ import os
 import random
 import statistics
 import time
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -82,10 +83,16 @@ def test_stream_frames_coalesced_per_step_and_phased_per_vehicle(coalesce: bool)
     rates = {ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
              ml.MAVLINK_MSG_ID_ATTITUDE: 50.0, ml.MAVLINK_MSG_ID_VFR_HUD: 50.0}
     sent: dict[int, list[tuple[int, bytes]]] = {1: [], 2: []}
+    step = [0]  # the step being ticked, recorded with each datagram
+
+    def sender(sid: int) -> Callable[[bytes, tuple[str, int]], None]:
+        return lambda b, a: sent[sid].append((step[0], b))
+
     links = [VehicleLink(SimVehicle(sid), home=mav.DEFAULT_HOME, stream_rates_hz=rates, coalesce=coalesce,
-                         send=lambda b, a, sid=sid: sent[sid].append((k, b)), outs=[(LOOPBACK, 9)])
+                         send=sender(sid), outs=[(LOOPBACK, 9)])
              for sid in (1, 2)]
     for k in range(1, 101):  # one second at 100 Hz
+        step[0] = k
         for link in links:
             link.tick(k * 0.01)
     for sid, link in zip((1, 2), links, strict=True):

@@ -80,7 +80,7 @@ def test_stream_schedule_intervals_phase_and_off() -> None:
     s = StreamSchedule({lpn: 50.0, hb: 1.0}, physics_dt_s=0.01, sysid=4)
     ch = Channel(GCS, True, 0.0)
     assert s.phase(0.02) == 0.01 and s.phase(1.0) == 0.03 and s.phase(math.inf) == 0.0
-    due_at = {}
+    due_at: dict[int, list[int]] = {}
     for k in range(1, 101):
         for mid, addrs in s.collect(k * 0.01, [ch]):
             assert addrs == [GCS]

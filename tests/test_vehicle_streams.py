@@ -73,7 +73,8 @@ def test_registry_ids_order_and_rate_fields_match_the_config() -> None:
     hz_fields = {n for n in TelemetryRates.model_fields if n.endswith("_hz")}
     used = {s.rate_field for s in streams.STREAMS if s.rate_field is not None}
     assert used == hz_fields  # every stream rate is configurable, every rate feeds a stream
-    rates = streams.default_rates_hz(TelemetryRates(local_position_hz=25.0, heartbeat_hz=0.0))
+    rates = streams.default_rates_hz(
+        TelemetryRates.model_validate({"local_position_hz": 25.0, "heartbeat_hz": 0.0}))
     assert set(rates) == set(streams.STREAM_IDS)
     assert rates[ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == 25.0 and rates[ml.MAVLINK_MSG_ID_HEARTBEAT] == 0.0
     assert rates[ml.MAVLINK_MSG_ID_HOME_POSITION] == 0.0 and rates[ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION] == 0.0

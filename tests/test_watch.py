@@ -70,10 +70,13 @@ def _feed(bus: Bus, lt: LoopThread, stop: threading.Event) -> None:
     state = m.StateMsg.from_json(EXAMPLES["state"])
     i = 0
     while not stop.is_set():
-        lt.call(lambda i=i: (bus.publish_state(state.model_copy(update={"t_s": float(i)})),
-                         bus.publish_ace(m.AceMsg.from_json(EXAMPLES["ace"])),
-                         bus.publish_topology(m.TopologyMsg.from_json(EXAMPLES["topology"])),
-                         bus.publish_link(m.LinkMsg.from_json(EXAMPLES["link"]))))
+        def publish(t_s: float = float(i)) -> None:
+            bus.publish_state(state.model_copy(update={"t_s": t_s}))
+            bus.publish_ace(m.AceMsg.from_json(EXAMPLES["ace"]))
+            bus.publish_topology(m.TopologyMsg.from_json(EXAMPLES["topology"]))
+            bus.publish_link(m.LinkMsg.from_json(EXAMPLES["link"]))
+
+        lt.call(publish)
         if i % 10 == 0:
             lt.call(lambda: bus.publish_event(m.EventMsg.from_json(EXAMPLES["event"])))
         i += 1

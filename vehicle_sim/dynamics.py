@@ -209,7 +209,7 @@ def _coeffs(p: AirframeParams) -> tuple[float, float, float, float, float]:
         c = (p.drag_coeff_kg_per_m, p.sideslip_drag_n_per_rad2, p.mass_kg, p.side_force_n_per_rad,
              p.min_speed_guard_mps)
         object.__setattr__(p, "_coeffs_cache", c)
-    return c  # type: ignore[no-any-return]
+    return c
 
 
 def rk4_scalar(

@@ -355,7 +355,7 @@ def frames(stream: Stream, src: StreamSource, tel: Telemetry, encoder: Encoder) 
     fast = stream.fast
     if fast is not None:
         f = stream.fields(src, tel)
-        return [] if f is None else [encoder.frame(fast, *f)]  # type: ignore[misc]
+        return [] if f is None else [encoder.frame(fast, *f)]
     return [encoder.encode(m) for m in messages(stream, src, tel)]
 
 

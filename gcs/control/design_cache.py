@@ -65,14 +65,14 @@ class DesignCache:
         with self._lock:
             if key in self._items:
                 self._items.move_to_end(key)
-                return self._items[key]  # type: ignore[no-any-return]
+                return self._items[key]
         value = compute()
         with self._lock:
             stored = self._items.setdefault(key, value)
             self._items.move_to_end(key)
             while len(self._items) > self.maxsize:
                 self._items.popitem(last=False)
-            return stored  # type: ignore[no-any-return]
+            return stored
 
 
 #: The process-wide design cache.

@@ -166,7 +166,7 @@ class Schedule:
         top = self.base_topology_at(t)
         for v in self.removed_at(t):
             top = top.without(v)
-        return top  # type: ignore[no-any-return]
+        return top
 
     def fault_of(self, vehicle: int) -> ActuatorFault:
         for f in self.faults:

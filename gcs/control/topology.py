@@ -185,7 +185,7 @@ class Topology:
         try:
             return cls(
                 n=d["n"],
-                edges=tuple(tuple(e) for e in d.get("edges", ())),  # type: ignore[misc]
+                edges=tuple(tuple(e) for e in d.get("edges", ())),
                 pinned=tuple(d.get("pinned", ())),
                 name=d.get("name", "custom"),
                 isolated=frozenset(d.get("isolated", ())),

@@ -380,7 +380,7 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
     k0t = kt
     ucmd = np.empty((s_n, v_n, 2))
     same_bounds = bool(np.all(sat_lo == sat_lo[0]) and np.all(sat_hi == sat_hi[0]))
-    sat = Saturation(tuple(sat_lo[0]), tuple(sat_hi[0])) if same_bounds else None  # type: ignore[arg-type]
+    sat = Saturation(tuple(sat_lo[0]), tuple(sat_hi[0])) if same_bounds else None
 
     diverged = np.full(s_n, -1, dtype=np.intp)  # first step with a state out of range, per run
     rec = 0

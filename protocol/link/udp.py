@@ -97,7 +97,7 @@ class UdpEndpoint:
 
         #: True while the transport's write buffer is below ``tx_buffer_limit`` bytes.
         self.can_send: Callable[[], bool] = can_send
-        self.local_addr: Addr = tuple(transport.get_extra_info("sockname")[:2])  # type: ignore[assignment]
+        self.local_addr: Addr = tuple(transport.get_extra_info("sockname")[:2])
 
     @property
     def local_port(self) -> int:
