@@ -360,7 +360,20 @@ def test_telemetry_snapshot_is_a_complete_frozen_telemetry() -> None:
     tel = v.telemetry()
     names = [f.name for f in dataclasses.fields(Telemetry)]
     assert sorted(vars(tel)) == sorted(names)  # every field set, nothing else
-    assert tel == Telemetry(**{n: getattr(tel, n) for n in names})
+    # the values, from the initial state and the model's definitions (not from the snapshot itself)
+    assert tel.t_s == pytest.approx(0.01) and tel.alt_m == 120.0 and tel.pos_ned_m[2] == -120.0
+    n0, e0 = 5.0 + 30.0 * math.cos(0.4) * 0.01, -7.0 - 30.0 * math.sin(0.4) * 0.01  # one step at 30 m/s
+    assert tel.pos_ned_m[:2] == (pytest.approx(n0, abs=2e-3), pytest.approx(e0, abs=2e-3))
+    assert tel.airspeed_mps == tel.groundspeed_mps == pytest.approx(30.0, abs=0.05)
+    assert math.hypot(*tel.vel_ned_mps[:2]) == pytest.approx(tel.airspeed_mps) and tel.vel_ned_mps[2] == 0.0
+    assert tel.heading_deg == pytest.approx(360.0 - math.degrees(0.4), abs=0.5)  # psi_V = -yaw
+    assert tel.roll_rad == pytest.approx(math.atan(tel.airspeed_mps * tel.yawspeed_radps / 9.80665))
+    assert tel.pitch_rad == 0.0
+    assert tel.throttle_pct == pytest.approx(100.0 * tel.thrust_n / 45.0)  # of thrust_max_n
+    assert (tel.thrust_n, tel.beta_rad) == (tel.thrust_cmd_n, tel.beta_cmd_rad)  # no fault, no saturation
+    assert tel.mode == PlaneMode.GUIDED and tel.armed and tel.setpoint is None
+    assert not tel.link_cut and tel.failsafe is None and not tel.stalled
+    assert isinstance(tel, Telemetry)
     with pytest.raises(dataclasses.FrozenInstanceError):
         tel.mode = 0  # type: ignore[misc]
     st = v.state  # the PlaneState properties the snapshot inlines
