@@ -723,6 +723,7 @@ def test_random_datagrams_do_not_stop_telemetry(fleet_factory: Any, client_facto
     base_invalid = link.stats.rx_invalid_datagrams
     t0 = time.monotonic()
     burst = 100
+    flood_s = 1.0  # paced to last at least this long: the telemetry check below always has a window
     for k in range(0, len(datagrams), burst):
         for d in datagrams[k:k + burst]:
             c.send_raw(d)
@@ -730,6 +731,7 @@ def test_random_datagrams_do_not_stop_telemetry(fleet_factory: Any, client_facto
         # bounded in flight: wait until processed (the kernel may drop a few under load: move on)
         while link.stats.rx_datagrams - base < k + burst and time.monotonic() < deadline:
             time.sleep(0.002)
+        time.sleep(max(0.0, t0 + flood_s * (k + burst) / len(datagrams) - time.monotonic()))
         assert time.monotonic() - t0 < 30
     t1 = time.monotonic()
     time.sleep(0.05)
@@ -747,8 +749,9 @@ def test_random_datagrams_do_not_stop_telemetry(fleet_factory: Any, client_facto
     assert st.handler_errors == 0 and st.step_errors == 0
     assert fleet.fleet.vehicles[0].mode == GUIDED and fleet.fleet.vehicles[0].armed  # nothing got through
     during = [t for t, _ in c.messages("LOCAL_POSITION_NED", since=t0) if t <= t1]
-    if t1 - t0 > 0.5:
-        assert len(during) / (t1 - t0) > 40.0  # telemetry kept flowing during the flood
+    assert t1 - t0 >= flood_s
+    print(f"fuzz: LOCAL_POSITION_NED during the flood {len(during) / (t1 - t0):.1f} Hz (50 Hz stream)")
+    assert len(during) / (t1 - t0) > 40.0  # telemetry kept flowing during the flood (80 % of 50 Hz)
 
 
 def test_signing_rejects_unsigned_and_accepts_signed(fleet_factory: Any, client_factory: Any) -> None:
