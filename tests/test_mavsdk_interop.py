@@ -144,10 +144,12 @@ def test_mavsdk_discovers_reads_telemetry_params_and_acts(
         assert _distance_m(pos.latitude_deg, pos.longitude_deg, home.lat_deg, home.lon_deg) < 2000.0, pos
         assert 20.0 < pos.relative_altitude_m < 1000.0, pos
         assert pos.absolute_altitude_m - pos.relative_altitude_m == pytest.approx(home.alt_m, abs=0.5)
-        time.sleep(0.5)
-        pos2 = tel.position()
+        t_pos = time.monotonic()
+        pos2 = _wait("Telemetry.position moving", tel.position,  # flying at ~31 m/s
+                     lambda p: _distance_m(pos.latitude_deg, pos.longitude_deg, p.latitude_deg,
+                                           p.longitude_deg) > 3.0, timeout=3.0)
         moved = _distance_m(pos.latitude_deg, pos.longitude_deg, pos2.latitude_deg, pos2.longitude_deg)
-        assert moved > 3.0, (pos, pos2)  # flying at ~31 m/s
+        assert moved < 31.4 * (time.monotonic() - t_pos) + 40.0, (pos, pos2)  # no jump either
         hp = _wait("Telemetry.home", tel.home, lambda h: math.isfinite(h.latitude_deg))
         assert hp.latitude_deg == pytest.approx(home.lat_deg, abs=1e-6), hp
         assert hp.longitude_deg == pytest.approx(home.lon_deg, abs=1e-6), hp

@@ -23,12 +23,20 @@ import pytest
 from protocol import mavlink as mav
 from protocol.link import DeadlineScheduler
 from protocol.mavlink import mavlink2 as ml
-from tests.conftest import LOOPBACK, MavClient, ack_for, control
+from tests.conftest import LOOPBACK, FleetProcess, MavClient, ack_for, control
 from vehicle_sim.fault_schedule import FaultSchedule
 from vehicle_sim.link import VehicleLink
 from vehicle_sim.streams import vehicle_uid
 
 pytestmark = pytest.mark.timeout(60)
+
+#: Timing bounds of the loopback tests, with margins for ``pytest -n 2`` on two loaded cores (the
+#: measured figures are printed; ``-s`` shows them). A failsafe may never fire early: the measured
+#: error is at least the true one, so only float slack is allowed below zero.
+TIMING_EARLY_S = 0.002
+FAILSAFE_LATE_S = 0.1
+TRACKING_MAX_M = 1.0
+TRACKING_RMS_M = 0.5
 
 GUIDED = int(mav.PlaneMode.GUIDED)
 LOITER = int(mav.PlaneMode.LOITER)
@@ -45,6 +53,30 @@ def _hb_from(sysid: int, mode: int | None = None) -> Any:
 
 def _rate(times: list[float]) -> float:
     return (len(times) - 1) / (times[-1] - times[0])
+
+
+def _param_echo(name: str, value: float) -> Callable[[Any], bool]:
+    """Matches the PARAM_VALUE that confirms ``name = value``."""
+    return lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name and m.param_value == value
+
+
+def _fleet_subprocess(fleet_process_factory: Any, client_factory: Any) -> tuple[FleetProcess, MavClient]:
+    """One vehicle in its own process (its timing does not share the test's interpreter), a client on
+    its port and the loopback control port (``stats``) for its counters."""
+    fp: FleetProcess = fleet_process_factory("--count", "1", "--base-port", "0", "--no-out",
+                                             "--control-port", "0", "--duration", "55")
+    return fp, client_factory(fp.ports[1])
+
+
+def _link_stats(fp: FleetProcess) -> dict[str, Any]:
+    assert fp.control_port is not None
+    stats: dict[str, Any] = json.loads(control(fp.control_port, "stats"))["vehicles"]["1"]
+    return stats
+
+
+def _no_link_errors(fp: FleetProcess) -> None:
+    st = _link_stats(fp)
+    assert (st["handler_errors"], st["step_errors"]) == (0, 0), st
 
 
 # ------------------------------------------------------------------------- pure pieces
@@ -483,9 +515,9 @@ def _stream_and_measure(c: MavClient, ref: Any, t_start: float, t_end: float, t_
     return errors
 
 
-def test_setpoint_stream_tracked_straight_and_on_circle(fleet_factory: Any, client_factory: Any) -> None:
-    fleet = fleet_factory()
-    c = client_factory(fleet.ports[0])
+def test_setpoint_stream_tracked_straight_and_on_circle(fleet_process_factory: Any,
+                                                       client_factory: Any) -> None:
+    fp, c = _fleet_subprocess(fleet_process_factory, client_factory)
     c.heartbeat()
     _, lp = c.wait_for("LOCAL_POSITION_NED", timeout=3)
     v0 = 10.0 * math.pi
@@ -517,10 +549,12 @@ def test_setpoint_stream_tracked_straight_and_on_circle(fleet_factory: Any, clie
 
     print(f"tracking: straight max {max(err_line):.2f} m rms {rms(err_line):.2f} m; "
           f"circle max {max(err_circle):.2f} m rms {rms(err_circle):.2f} m")
-    assert max(err_line) < 5.0
-    assert max(err_circle) < 5.0
-    st = fleet.fleet.link(1).stats
-    assert st.setpoints_accepted > 300 and st.setpoints_rejected == 0
+    # measured 0.05-0.3 m max; the bound leaves room for setpoints delayed on a loaded machine
+    assert max(err_line) < TRACKING_MAX_M and max(err_circle) < TRACKING_MAX_M
+    assert rms(err_line) < TRACKING_RMS_M and rms(err_circle) < TRACKING_RMS_M
+    st = _link_stats(fp)
+    assert st["setpoints_accepted"] > 300 and st["setpoints_rejected"] == 0
+    _no_link_errors(fp)
     # the active setpoint is reported back
     _, tgt = c.wait_for("POSITION_TARGET_LOCAL_NED", timeout=1, since=time.monotonic() - 1)
     assert tgt.coordinate_frame == ml.MAV_FRAME_LOCAL_NED
@@ -552,10 +586,12 @@ def test_setpoint_stream_converges_from_an_offset(fleet_factory: Any, client_fac
     assert max(settled) < 5.0
 
 
-def test_guided_timeout_failsafe_fires_on_time(fleet_factory: Any, client_factory: Any) -> None:
-    fleet = fleet_factory(params={"GUID_TIMEOUT": 1.0})
-    c = client_factory(fleet.ports[0])
+def test_guided_timeout_failsafe_fires_on_time(fleet_process_factory: Any, client_factory: Any) -> None:
+    fp, c = _fleet_subprocess(fleet_process_factory, client_factory)
     c.heartbeat()
+    c.request(ml.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", 1.0, ml.MAV_PARAM_TYPE_REAL32),
+              lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_TIMEOUT"
+              and m.param_value == 1.0)
     c.set_interval(1, ml.MAVLINK_MSG_ID_HEARTBEAT, 50.0)  # 20 ms heartbeat resolution for the timing
     _, lp = c.wait_for("LOCAL_POSITION_NED", timeout=3)
     v0 = 10.0 * math.pi
@@ -574,20 +610,22 @@ def test_guided_timeout_failsafe_fires_on_time(fleet_factory: Any, client_factor
     err_text = (t_text - t_last) - 1.0
     print(f"GUID_TIMEOUT 1.0 s: mode change seen after {t_mode - t_last:.3f} s (error {err_hb:+.3f}), "
           f"STATUSTEXT after {t_text - t_last:.3f} s (error {err_text:+.3f})")
-    assert abs(err_hb) < 0.2 and abs(err_text) < 0.2
+    # never early (the vehicle receives the last setpoint after t_last, and the client sees the mode
+    # after it changed), and late by at most one 100 Hz step plus the 20 ms heartbeat interval plus
+    # loopback delivery on a loaded machine (measured +0.008 s STATUSTEXT, +0.02 s heartbeat)
+    assert -TIMING_EARLY_S <= err_text < FAILSAFE_LATE_S and -TIMING_EARLY_S <= err_hb < FAILSAFE_LATE_S
     assert txt.severity == ml.MAV_SEVERITY_WARNING
+    _no_link_errors(fp)
 
 
-def test_gcs_heartbeat_failsafe_fires_on_time(fleet_factory: Any, client_factory: Any) -> None:
-    fleet = fleet_factory()
-    c = client_factory(fleet.ports[0])  # sysid 255 = MAV_GCS_SYSID
+def test_gcs_heartbeat_failsafe_fires_on_time(fleet_process_factory: Any, client_factory: Any) -> None:
+    fp, c = _fleet_subprocess(fleet_process_factory, client_factory)  # client: sysid 255 = MAV_GCS_SYSID
     c.heartbeat()
     c.set_interval(1, ml.MAVLINK_MSG_ID_HEARTBEAT, 50.0)
     for name, value in (("FS_GCS_ENABL", 1), ("FS_LONG_TIMEOUT", 1.5), ("FS_LONG_ACTN", 1)):
         c.request(ml.MAVLink_param_set_message(1, 1, name.encode(), float(value), ml.MAV_PARAM_TYPE_REAL32),
-                  lambda m, n=name, v=value: m.get_type() == "PARAM_VALUE" and m.param_id == n
-                  and m.param_value == v)
-    other = client_factory(fleet.ports[0], sysid=200)  # heartbeats of another GCS do not count
+                  _param_echo(name, value))
+    other = client_factory(fp.ports[1], sysid=200)  # heartbeats of another GCS do not count
     t_last = 0.0
     for _ in range(10):
         c.heartbeat()
@@ -605,11 +643,14 @@ def test_gcs_heartbeat_failsafe_fires_on_time(fleet_factory: Any, client_factory
     err = (t_mode - t_last) - 1.5
     print(f"FS_LONG_TIMEOUT 1.5 s: RTL seen after {t_mode - t_last:.3f} s (error {err:+.3f}); "
           f"STATUSTEXT error {(t_text - t_last) - 1.5:+.3f}")
-    assert abs(err) < 0.2 and abs((t_text - t_last) - 1.5) < 0.2
+    err_text = (t_text - t_last) - 1.5
+    # never early; late by at most a step + a heartbeat interval + delivery (measured +0.008 s)
+    assert -TIMING_EARLY_S <= err < FAILSAFE_LATE_S and -TIMING_EARLY_S <= err_text < FAILSAFE_LATE_S
     _, hb = c.wait_for(_hb_from(1, RTL), timeout=1)
     assert hb.system_status == ml.MAV_STATE_CRITICAL
     c.heartbeat()  # the GCS is back: failsafe clears, mode stays RTL (ArduPlane)
     c.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "Cleared" in m.text, timeout=2)
+    _no_link_errors(fp)
 
 
 def test_fault_parameter_halves_thrust(fleet_factory: Any, client_factory: Any) -> None:
