@@ -93,7 +93,7 @@ def test_services_are_wired_to_each_other() -> None:
 def test_loopback_only_in_one_network_namespace() -> None:
     services = _compose()["services"]
     for name in ("fleet", "gcs"):
-        assert services[name]["network_mode"] == "service:router", name  # the router's 127.0.0.1
+        assert services[name].get("network_mode") == "service:router", name  # the router's 127.0.0.1
         assert "router" in services[name]["depends_on"], name
     for name, svc in services.items():
         assert "ports" not in svc and "networks" not in svc, name  # nothing published off loopback
