@@ -200,11 +200,14 @@ def test_link_logic_without_sockets() -> None:
 # ---------------------------------------------------------------------- over the wire
 
 
-def test_fleet_identity_heartbeat_and_stream_rates(fleet_factory: Any, client_factory: Any) -> None:
+def test_fleet_identity_heartbeat_and_stream_rates(fleet_process_factory: Any, client_factory: Any) -> None:
     merged = client_factory(0)  # the merged "GCS tool" port: every vehicle streams to it
-    fleet = fleet_factory(count=3, outs=[f"{LOOPBACK}:{merged.port}"])
+    # a subprocess: the measured rates are the fleet's, not the test interpreter's scheduling
+    fp: FleetProcess = fleet_process_factory("--count", "3", "--base-port", "0", "--out",
+                                             f"{LOOPBACK}:{merged.port}", "--duration", "55")
+    assert sorted(fp.ports) == [1, 2, 3]
     clients = {}
-    for sysid, port in zip(fleet.fleet.sysids, fleet.ports, strict=True):
+    for sysid, port in sorted(fp.ports.items()):
         c = client_factory(port)
         c.heartbeat()
         clients[sysid] = c
