@@ -778,7 +778,9 @@ def test_random_datagrams_do_not_stop_telemetry(fleet_factory: Any, client_facto
         time.sleep(max(0.0, t0 + flood_s * (k + burst) / len(datagrams) - time.monotonic()))
         assert time.monotonic() - t0 < 30
     t1 = time.monotonic()
-    time.sleep(0.05)
+    deadline = t1 + 1.0  # the last burst's datagrams: processed, or dropped by the kernel
+    while link.stats.rx_datagrams - base < len(datagrams) and time.monotonic() < deadline:
+        time.sleep(0.005)
     st = link.stats
     received = st.rx_datagrams - base
     print(f"fuzz: 10000 datagrams sent in {t1 - t0:.2f} s, {received} received; "
