@@ -59,8 +59,8 @@ def _fly(leash_m: float | None, seconds: float = 60.0) -> tuple[np.ndarray, int]
         out = ctl.step(pos, np.ones(5, bool))
         err[k] = math.hypot(*out.error[4])
         for i, v in enumerate(planes):
-            v.on_setpoint(Setpoint((*map(float, out.sp_pos[i]), -100.0), (*map(float, out.sp_vel[i]), 0.0),
-                                   (*map(float, out.sp_acc[i]), 0.0)), k * DT)
+            (pn, pe), (vn, ve), (an, ae) = (map(float, a[i]) for a in (out.sp_pos, out.sp_vel, out.sp_acc))
+            v.on_setpoint(Setpoint((pn, pe, -100.0), (vn, ve, 0.0), (an, ae, 0.0)), k * DT)
         for j in (1, 2):
             for v in planes:
                 v.step(k * DT + j * 0.01, 0.01)

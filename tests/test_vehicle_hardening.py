@@ -58,6 +58,10 @@ def _poll(fn: Callable[[], Any], pred: Callable[[Any], bool], timeout: float = 3
         time.sleep(0.02)
 
 
+def _at_least(n0: int) -> Callable[[int], bool]:
+    return lambda n: n >= n0
+
+
 def test_d7_do_set_mode_nan_denied(fleet_factory: Any, client_factory: Any) -> None:
     """DO_SET_MODE with a NaN/inf param1 (or param2) is DENIED, and every other float-to-int
     conversion of the command table answers DENIED too (each command once: 16 commands)."""
@@ -152,7 +156,7 @@ def test_d11_nan_velocity_echo_reports_ignored(fleet_factory: Any, client_factor
         c.send(ml.MAVLink_set_position_target_local_ned_message(
             0, 1, 1, ml.MAV_FRAME_LOCAL_NED, mask, 300.0, -150.0, -100.0, *vel, 0, 0, 0, 0, 0))
         n0 = _vehicle_state(ft, lambda lk: lk.stats.setpoints_accepted)
-        _poll(lambda: _vehicle_state(ft, lambda lk: lk.stats.setpoints_accepted), lambda n, n0=n0: n >= n0)
+        _poll(lambda: _vehicle_state(ft, lambda lk: lk.stats.setpoints_accepted), _at_least(n0))
         tgt = c.request(ml.MAVLink_command_long_message(1, 1, ml.MAV_CMD_REQUEST_MESSAGE, 0,
                                                         ml.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
                                                         0, 0, 0, 0, 0, 0),
