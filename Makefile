@@ -39,14 +39,16 @@ demo: $(STAMP)
 table3: $(STAMP)
 	$(VENV)/bin/gcs offline table3 --out $(OUT)/table3
 
-# -n 2: pytest-xdist on two workers (the suite takes about half as long as serially); -rs lists any
-# skip with its reason, and FRFTC_REQUIRE_INTEROP=1 turns the interop skips (MAVProxy or MAVSDK
-# missing) into failures naming the tool. PYTEST_ARGS narrows a run: make test PYTEST_ARGS='-k mavproxy'.
+# -n 2: pytest-xdist on two workers (the suite takes about half as long as serially); --dist
+# loadgroup keeps the live set-up tests (tests/test_live_*.py, grouped in conftest.py) on one worker,
+# so two of them never run at once; -rs lists any skip with its reason, and FRFTC_REQUIRE_INTEROP=1
+# turns the interop skips (MAVProxy or MAVSDK missing) into failures naming the tool.
+# PYTEST_ARGS narrows a run: make test PYTEST_ARGS='-k mavproxy'.
 PYTEST_ARGS ?=
 test: $(STAMP)
 	$(VENV)/bin/ruff check gcs vehicle_sim protocol tests
 	$(VENV)/bin/mypy gcs vehicle_sim protocol tests
-	FRFTC_REQUIRE_INTEROP=1 $(PY) -m pytest -q -rs -n 2 $(PYTEST_ARGS)
+	FRFTC_REQUIRE_INTEROP=1 $(PY) -m pytest -q -rs -n 2 --dist loadgroup $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(PY) -m tests.bench --out bench.json

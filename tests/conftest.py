@@ -38,6 +38,18 @@ CONTROL_RE = re.compile(r"^control: udp ([\d.]+):(\d+)$")
 REQUIRE_INTEROP_ENV = "FRFTC_REQUIRE_INTEROP"
 
 
+#: Test modules that run a whole live set-up (fleets, gcs serve, routers, proxies as processes) and
+#: judge it by timing: under ``pytest -n 2 --dist loadgroup`` (make test) they share one worker, so
+#: two of them never compete for the machine's two cores with each other.
+LIVE_MODULE_PREFIX = "test_live_"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.path.name.startswith(LIVE_MODULE_PREFIX):
+            item.add_marker(pytest.mark.xdist_group("live"))
+
+
 def require_tool(missing: str) -> None:
     """Skip (or, with FRFTC_REQUIRE_INTEROP=1, fail) when ``missing`` names a missing tool."""
     if not missing:
