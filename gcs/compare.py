@@ -9,7 +9,9 @@ the vehicles' ``SIM_*`` parameters at their times. Offline: :mod:`gcs.offline.si
 file. Both ACEs use the scenario's window and ``integral`` L2 norm.
 
 Output (``--json``): ``{"scenario", "sitl_ace", "offline_ace", "ratio", "entries": {"sitl": {..},
-"offline": {..}}, "live": {tick figures}}``.
+"offline": {..}}, "window_s", "live": {the service's tick figures}, "fleet": {the simulator's physics steps,
+late and skipped}, "valid": false when the simulator skipped physics steps (then the numbers measure the
+machine's load, not the loop), "invalid_reason"}``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import asyncio
 import contextlib
 import json
 import os
+import re
 import signal
 import sys
 import tempfile
@@ -26,13 +29,13 @@ from pathlib import Path
 from typing import Any
 
 from gcs.links.fleet_link import FleetLinkError
-from gcs.offline.config import Method, ScenarioConfig, ScenarioFileError, load_scenario
+from gcs.offline.config import SCENARIO_DIR, Method, ScenarioConfig, ScenarioFileError, load_scenario
 from gcs.offline.simulator import formation_vectors, prepare_run, simulate
 from gcs.service.config import build_serve_config
 from gcs.service.runner import LiveService, ServiceError
 from gcs.service.scenario import ScenarioPlan
 
-__all__ = ["fleet_file_for", "run_compare"]
+__all__ = ["fleet_file_for", "fleet_stats", "resolve_scenario", "run_compare"]
 
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
@@ -43,7 +46,7 @@ def fleet_file_for(cfg: ScenarioConfig, gcs_port: int) -> str:
     """A vehicle-sim fleet file (TOML) that starts the fleet in the scenario's initial condition."""
     h = formation_vectors(cfg)
     e0 = cfg.formation.initial_error
-    offsets = ", ".join(f"[{row[0] + e0[0]!r}, {row[1] + e0[1]!r}]" for row in h)
+    offsets = ", ".join(f"[{float(row[0] + e0[0])!r}, {float(row[1] + e0[1])!r}]" for row in h)
     return (
         f"count = {h.shape[0] + 1}\nbase_port = 0\nouts = [\"127.0.0.1:{gcs_port}\"]\n"
         f"fleet_id = \"compare-{cfg.name}\"\n\n"
@@ -91,9 +94,16 @@ async def _live(cfg: ScenarioConfig, workdir: Path, say: Any) -> dict[str, Any]:
         fleet_file.write_text(fleet_file_for(cfg, port))
         env = dict(os.environ)
         env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-        fleet = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "vehicle_sim.cli", "--config", str(fleet_file),
-            stdout=asyncio.subprocess.DEVNULL, stderr=(workdir / "fleet.stderr").open("wb"), env=env)
+        with (workdir / "fleet.stdout").open("wb") as fout, (workdir / "fleet.stderr").open("wb") as ferr:
+            fleet = await asyncio.create_subprocess_exec(
+                sys.executable, "-m", "vehicle_sim.cli", "--config", str(fleet_file), stdout=fout,
+                stderr=ferr, env=env)
+        exited = asyncio.create_task(fleet.wait())
+        await asyncio.wait({run, exited}, return_when=asyncio.FIRST_COMPLETED)
+        if not run.done():  # the fleet died under the service: say why instead of waiting for a timeout
+            reason = _last_line(workdir / "fleet.stderr") or f"exit code {fleet.returncode}"
+            raise ServiceError(f"the vehicle-sim fleet stopped: {reason}")
+        exited.cancel()
         await run
     finally:
         if not run.done():
@@ -110,12 +120,50 @@ async def _live(cfg: ScenarioConfig, workdir: Path, say: Any) -> dict[str, Any]:
     result = service.result()
     if "ace" not in result:
         raise ServiceError("the live run recorded no ticks")
+    result["fleet"] = fleet_stats(workdir / "fleet.stdout")
     return result
+
+
+_STATS = re.compile(r"steps=(\d+) late=(\d+) skipped=(\d+) max_lag=([\d.]+)ms")
+
+
+def fleet_stats(stdout: Path) -> dict[str, float]:
+    """The fleet's physics figures from its final ``stats:`` line: steps, late and skipped steps, the
+    largest lag (ms). A skipped step is time the vehicles did not fly (a CPU-starved simulator), which
+    shows in the live ACE as a jump of the whole fleet behind its reference."""
+    try:
+        text = stdout.read_text(errors="replace")
+    except OSError:
+        return {}
+    found = list(_STATS.finditer(text))
+    if not found:
+        return {}
+    m = found[-1]
+    return {"steps": int(m.group(1)), "late_steps": int(m.group(2)), "skipped_steps": int(m.group(3)),
+            "max_lag_ms": float(m.group(4))}
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1] if lines else ""
+
+
+def resolve_scenario(text: str) -> Path:
+    """A scenario path, or a shipped scenario's name (``live_transient``: gcs/scenarios/<name>.toml)."""
+    p = Path(text)
+    if not p.exists() and p.suffix == "" and p.parent == Path("."):
+        shipped = SCENARIO_DIR / f"{text}.toml"
+        if shipped.exists():
+            return shipped
+    return p
 
 
 def run_compare(args: argparse.Namespace) -> int:
     try:
-        cfg = load_scenario(args.scenario)
+        cfg = load_scenario(resolve_scenario(args.scenario))
     except ScenarioFileError as exc:
         print(f"gcs: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -141,11 +189,27 @@ def run_compare(args: argparse.Namespace) -> int:
         "ratio": sitl["ace"] / offline["ace"] if offline["ace"] else None,
         "window_s": list(cfg.sim.window_s),
         "entries": {"sitl": sitl["entries"], "offline": offline["entries"]},
-        "live": {k: v for k, v in live.items() if k != "link"},
+        "live": {k: v for k, v in live.items() if k not in ("link", "fleet")},
+        "fleet": live.get("fleet", {}),
     }
+    out["valid"], out["invalid_reason"] = _validity(out["fleet"])
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         print(f"{cfg.name}: SITL ACE {out['sitl_ace']:.3f}, offline ACE {out['offline_ace']:.3f} "
-              f"(ratio {out['ratio']:.3f}) over {cfg.sim.window_s[0]:g}-{cfg.sim.window_s[1]:g} s")
+              f"(ratio {out['ratio']:.3f}) over {cfg.sim.window_s[0]:g}-{cfg.sim.window_s[1]:g} s"
+              + ("" if out["valid"] else f"; NOT COMPARABLE: {out['invalid_reason']}"))
     return 0
+
+
+def _validity(fleet: dict[str, Any]) -> tuple[bool, str | None]:
+    """A run is comparable when the simulator flew all the time: a skipped physics step (the fleet
+    process starved of CPU for more than 0.25 s) freezes every aircraft while its reference moves on, so
+    the leader ends up ``31 m/s x stall`` behind and that error, not the control loop, fills the ACE."""
+    if not fleet:
+        return False, "the fleet's stats line was not found"
+    if fleet.get("skipped_steps", 0) > 0:
+        return False, (f"the simulator skipped {fleet['skipped_steps']} physics steps (largest lag "
+                       f"{fleet.get('max_lag_ms', 0.0):.0f} ms): a CPU-starved machine; run it again on a "
+                       "quiet one")
+    return True, None

@@ -99,8 +99,7 @@ class FormationController:
         dt_s: float,
         do_gain: float = 2.0,
         setpoint_mode: SetpointMode = "reference",
-        leash_m: float | None = 15.0,
-        leash_mps: float = 10.0,
+        max_reference_gap: tuple[float, float] | None = (10.0, 10.0),
     ) -> None:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
@@ -119,11 +118,11 @@ class FormationController:
         self.A1 = check_matrix("A1", A1, (2, 2))
         self.do_gain = float(do_gain)
         self.setpoint_mode: SetpointMode = setpoint_mode
-        if leash_m is not None and not (leash_m > 0 and leash_mps > 0):
-            raise ValueError(f"leash_m and leash_mps must be > 0, got {leash_m}, {leash_mps}")
-        self.leash_m = None if leash_m is None else float(leash_m)
-        self.leash_mps = float(leash_mps)
-        self.leashed = 0  # follower-ticks on which the leash pulled a reference model back
+        if max_reference_gap is not None and not all(g > 0 for g in max_reference_gap):
+            raise ValueError(f"max_reference_gap must be positive (m, m/s), got {max_reference_gap}")
+        #: (position m, velocity m/s) bound of |reference model - estimate| per follower (None: unbounded)
+        self.max_gap: tuple[float, float] | None = (
+            None if max_reference_gap is None else (float(max_reference_gap[0]), float(max_reference_gap[1])))
         self.out = OutputMap.from_plant(plant)
         self.observer = DiscreteObserver.from_plant(plant, L, dt_s)
         self.observer_gain = check_matrix("L", L, (n, np.asarray(plant.C).shape[0]))
@@ -142,6 +141,7 @@ class FormationController:
         self.xref = np.zeros((V, n))
         self.virtual_leader = False
         self.k = 0
+        self._last_u: F64 | None = None
 
     # ------------------------------------------------------------------------------ set-up
     def _check_graph(self, H: ArrayLike) -> F64:
@@ -214,35 +214,47 @@ class FormationController:
         self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
         self.xref[0] = self.X @ (self.EA @ v)
         self.xhat = self._observe(self.xhat, u, y, ok)
-        if self.leash_m is not None:
-            self._leash(ok)
+        if self.max_gap is not None:
+            self._bound_reference_gap(*self.max_gap)
         self.vhat, self.v = self.dobs.step(self.vhat, v)
         self.k += 1
+        self._last_u = u
         return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot)
 
-    def _leash(self, ok: F64) -> None:
-        """Anti-windup of the reference models: a follower's reference never leads its estimated state
-        by more than ``leash_m`` in position or ``leash_mps`` in velocity.
+    def coast(self, steps: int) -> None:
+        """Advance ``steps`` ticks without a measurement or a new law evaluation (ticks the service
+        skipped: a process stalled for longer than its lag limit). The exosystem, the distributed
+        observers, the reference models and the Luenberger predictions move on with the last input held,
+        so the leader's reference stays on the wall clock instead of falling ``steps * dt`` behind the
+        aircraft (at 31 m/s, 0.6 m per skipped 50 Hz tick, kept for good)."""
+        u = self._last_u
+        for _ in range(int(steps)):
+            v = self.v
+            if u is not None:
+                self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
+                self.xhat = self.xhat @ self.Ad.T + u @ self.Bd.T
+            self.vhat, self.v = self.dobs.step(self.vhat, v)
+            self.xref[0] = self.X @ self.v
+            self.k += 1
+        if self.max_gap is not None:
+            self._bound_reference_gap(*self.max_gap)
 
-        Inside the leash (every small-error flight: the tracking errors are centimetres) this does
-        nothing and the loop is the linear cascade of the README. A vehicle far from its slot (one that
-        rejoins 100 m behind) cannot follow the law's linear response: its airspeed and bank are
-        bounded. Without the leash its reference model runs away under the large ``u``, the vehicle
-        chases it at full speed and overshoots by as much again (a limit cycle of +-130 m was
-        measured); with it the reference stays where the vehicle can follow."""
+    def _bound_reference_gap(self, gp: float, gv: float) -> None:
+        """Anti-windup of the followers' reference models: keep each within ``max_gap`` (position m,
+        velocity m/s) of the follower's estimate, moving it back along the gap.
+
+        The law's input is unbounded (the FRFTC gain asks hundreds of N of thrust for a 10 m error), the
+        vehicle is not (0..45 N, |beta| <= 1): integrated open loop under such a ``u`` the reference
+        model runs away from the aircraft (measured: 180 m after 6 s from a 10 m, 25 deg start), and the
+        vehicle's tracking loop chases a point it cannot reach. In normal flight the gap stays well
+        under the bound (0.6 m on the circle) and nothing changes (exact-tracker equivalence holds)."""
+        d = self.xref[1:] - self.xhat[1:]
         out = self.out
-        xr, xh = self.xref[1:], self.xhat[1:]
-        pr, ph = out.position(xr), out.position(xh)
-        vr, vh = out.velocity(xr), out.velocity(xh)
-        dp, dv = pr - ph, vr - vh
-        np_, nv = np.hypot(dp[:, 0], dp[:, 1]), np.hypot(dv[:, 0], dv[:, 1])
-        far = ((np_ > self.leash_m) | (nv > self.leash_mps)) & np.asarray(ok[1:], dtype=bool)
-        if not far.any():
-            return
-        sp = np.minimum(1.0, self.leash_m / np.maximum(np_[far], 1e-12))[:, None]
-        sv = np.minimum(1.0, self.leash_mps / np.maximum(nv[far], 1e-12))[:, None]
-        xr[far] = out.state(ph[far] + dp[far] * sp, vh[far] + dv[far] * sv)
-        self.leashed += int(far.sum())
+        pn = np.sqrt(np.sum(np.square(out.position(d)), axis=1))
+        vn = np.sqrt(np.sum(np.square(out.velocity(d)), axis=1))
+        scale = np.minimum(1.0, np.minimum(gp / np.maximum(pn, 1e-12), gv / np.maximum(vn, 1e-12)))
+        if np.any(scale < 1.0):
+            self.xref[1:] = self.xhat[1:] + d * scale[:, None]
 
     def _observe(self, xhat: F64, u: F64, y: F64, ok: F64) -> F64:
         corrected = self.observer.step(xhat, u, y)

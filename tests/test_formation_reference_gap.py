@@ -1,7 +1,8 @@
-"""The reference-model leash (anti-windup) of gcs.control.formation against the vehicle model.
+"""The reference-model bound (anti-windup, ``max_reference_gap``) of gcs.control.formation against the
+vehicle model.
 
 A follower 120 m behind its slot with a 90 deg heading error (a vehicle that rejoins after a link
-loss) cannot follow the law's linear response: airspeed and bank are bounded. Without the leash the
+loss) cannot follow the law's linear response: airspeed and bank are bounded. Without the bound the
 reference model winds up and the vehicle ends in a limit cycle of about +-100 m; with it the vehicle
 settles. The vehicles are the simulator's own (vehicle_sim.vehicle.SimVehicle, GUIDED tracker, 100 Hz
 physics) fed the controller's setpoints at 50 Hz in this process.
@@ -23,8 +24,8 @@ from gcs.control.topology import full
 DT, OMEGA, RADIUS = 0.02, math.pi / 20, 200.0
 
 
-def _fly(leash_m: float | None, seconds: float = 60.0) -> tuple[np.ndarray, int]:
-    """|error| of follower 4 per tick, and how often the leash acted."""
+def _fly(gap: tuple[float, float] | None, seconds: float = 60.0) -> np.ndarray:
+    """|error| of follower 4 per tick."""
     from vehicle_sim.dynamics import PlaneState
     from vehicle_sim.vehicle import Setpoint, SimVehicle
 
@@ -33,7 +34,7 @@ def _fly(leash_m: float | None, seconds: float = 60.0) -> tuple[np.ndarray, int]
     ref = leader_reference(plant, OMEGA)
     h = np.array([[10.0 * i, 10.0 * i, 0.0, 0.0] for i in range(1, 5)])
     ctl = FormationController(plant, K=design.K, L=obs.L, X=ref.X, U=ref.U, A1=model.exosystem(OMEGA), h=h,
-                              H=full(4).H(), dt_s=DT, leash_m=leash_m)
+                              H=full(4).H(), dt_s=DT, max_reference_gap=gap)
     planes = []
     for i in range(5):
         p = np.array([RADIUS, 0.0]) + (h[i - 1, :2] if i else 0.0)
@@ -64,23 +65,23 @@ def _fly(leash_m: float | None, seconds: float = 60.0) -> tuple[np.ndarray, int]
         for j in (1, 2):
             for v in planes:
                 v.step(k * DT + j * 0.01, 0.01)
-    return err, ctl.leashed
+    return err
 
 
-def test_a_far_rejoining_follower_settles_with_the_leash_and_cycles_without() -> None:
-    err, leashed = _fly(15.0)
+def test_a_far_rejoining_follower_settles_with_the_bound_and_cycles_without() -> None:
+    err = _fly((10.0, 10.0))  # the default bound
     settled = next(k for k in range(err.size) if err[k:].max() < 5.0) * DT
-    print(f"with the leash: settled within 5 m at {settled:.1f} s, leash active on {leashed} ticks")
-    assert settled < 45.0 and err[-500:].max() < 1.0 and leashed > 0
-    free, _ = _fly(None)
+    print(f"with the bound: settled within 5 m at {settled:.1f} s")
+    assert settled < 45.0 and err[-500:].max() < 1.0
+    free = _fly(None)
     print(f"without: max |error| over the last 10 s {free[-500:].max():.1f} m")
-    assert free[-500:].max() > 20.0  # the wound-up reference: why the leash exists
+    assert free[-500:].max() > 20.0  # the wound-up reference: why the bound exists
 
 
-def test_the_leash_rejects_nonpositive_bounds() -> None:
+def test_the_bound_rejects_nonpositive_values() -> None:
     plant = model.paper_plant()
     design, obs = default_design()
     ref = leader_reference(plant, OMEGA)
-    with pytest.raises(ValueError, match="leash"):
+    with pytest.raises(ValueError, match="max_reference_gap"):
         FormationController(plant, K=design.K, L=obs.L, X=ref.X, U=ref.U, A1=model.exosystem(OMEGA),
-                            h=np.zeros((1, 4)), H=full(1).H(), dt_s=DT, leash_m=0.0)
+                            h=np.zeros((1, 4)), H=full(1).H(), dt_s=DT, max_reference_gap=(0.0, 1.0))
