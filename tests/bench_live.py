@@ -115,7 +115,7 @@ def _tick_cost(n: int, ticks: int = 1500) -> tuple[float, float, float, float]:
 
     from gcs.links.vehicle_view import PositionSample
     from gcs.service.config import build_serve_config
-    from gcs.service.runner import LiveService
+    from gcs.service.runner import _TYPE_MASK, LiveService
 
     async def main() -> tuple[float, float, float, float]:
         cfg = build_serve_config({"link": {"listen": "127.0.0.1:0", "forward": None, "tlog_dir": None},
@@ -155,8 +155,10 @@ def _tick_cost(n: int, ticks: int = 1500) -> tuple[float, float, float, float]:
             w0, c0 = time.perf_counter(), time.thread_time()
             svc.link.update_liveness(t)
             sps, snap = svc.loop.tick(t - t0, t, svc.link.views)
-            for sp in sps:
-                svc.link.send(sp.sysid, svc._setpoint_msg(sp.extrapolated(t), t - t0))
+            for sp in sps:  # as LiveService's tick sends them (runner.py)
+                e = sp.extrapolated(t)
+                svc.link.send_setpoint(e.sysid, int((t - t0) * 1000), _TYPE_MASK, e.pos_ned_m, e.vel_ned_mps,
+                                       e.acc_ned_mps2, e.yaw_rad)
             svc.recorder.record(snap)
             cpu.append(time.thread_time() - c0)
             wall.append(time.perf_counter() - w0)

@@ -57,8 +57,8 @@ def _fly(gap: tuple[float, float] | None, heading_offset_deg: float = 25.0) -> t
         if k == round(30.0 / dt):
             e30 = float(np.linalg.norm(out.error[2]))
         for i, v in enumerate(planes):
-            v.on_setpoint(Setpoint((*map(float, out.sp_pos[i]), -100.0), (*map(float, out.sp_vel[i]), 0.0),
-                                   (*map(float, out.sp_acc[i]), 0.0)), k * dt)
+            (pn, pe), (vn, ve), (an, ae) = (map(float, a[i]) for a in (out.sp_pos, out.sp_vel, out.sp_acc))
+            v.on_setpoint(Setpoint((pn, pe, -100.0), (vn, ve, 0.0), (an, ae, 0.0)), k * dt)
         for j in (1, 2):
             for v in planes:
                 v.step(k * dt + j * 0.01, 0.01)

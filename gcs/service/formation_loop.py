@@ -290,7 +290,7 @@ class FormationLoop:
             snaps.append(VehicleSnapshot(
                 s, "leader" if i == 0 else "follower", st, up, view.liveness.age_s(t_mono_s), view.mode_name,
                 view.armed, view.failsafe, flown, (p[0], p[1], down),
-                sample.vel_ned_mps if sample is not None else _NAN3, tuple(slot_l[i]), tuple(err_l[i]),  # type: ignore[arg-type]
+                sample.vel_ned_mps if sample is not None else _NAN3, tuple(slot_l[i]), tuple(err_l[i]),
             ))
         snap = TickSnapshot(t_s, self.k, tuple(snaps), self.topology, self.ace.value(),
                             self.ace.entries().copy(), self.ctl.virtual_leader,
