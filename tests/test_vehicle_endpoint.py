@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 import os
 import random
 import statistics
 import time
+from collections.abc import Callable
 from typing import Any
 
 import pytest
@@ -21,12 +23,20 @@ import pytest
 from protocol import mavlink as mav
 from protocol.link import DeadlineScheduler
 from protocol.mavlink import mavlink2 as ml
-from tests.conftest import LOOPBACK, MavClient, ack_for, control
+from tests.conftest import LOOPBACK, FleetProcess, MavClient, ack_for, control
 from vehicle_sim.fault_schedule import FaultSchedule
 from vehicle_sim.link import VehicleLink
 from vehicle_sim.streams import vehicle_uid
 
 pytestmark = pytest.mark.timeout(60)
+
+#: Timing bounds of the loopback tests, with margins for ``pytest -n 2`` on two loaded cores (the
+#: measured figures are printed; ``-s`` shows them). A failsafe may never fire early: the measured
+#: error is at least the true one, so only float slack is allowed below zero.
+TIMING_EARLY_S = 0.002
+FAILSAFE_LATE_S = 0.1
+TRACKING_MAX_M = 1.0
+TRACKING_RMS_M = 0.5
 
 GUIDED = int(mav.PlaneMode.GUIDED)
 LOITER = int(mav.PlaneMode.LOITER)
@@ -43,6 +53,30 @@ def _hb_from(sysid: int, mode: int | None = None) -> Any:
 
 def _rate(times: list[float]) -> float:
     return (len(times) - 1) / (times[-1] - times[0])
+
+
+def _param_echo(name: str, value: float) -> Callable[[Any], bool]:
+    """Matches the PARAM_VALUE that confirms ``name = value``."""
+    return lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name and m.param_value == value
+
+
+def _fleet_subprocess(fleet_process_factory: Any, client_factory: Any) -> tuple[FleetProcess, MavClient]:
+    """One vehicle in its own process (its timing does not share the test's interpreter), a client on
+    its port and the loopback control port (``stats``) for its counters."""
+    fp: FleetProcess = fleet_process_factory("--count", "1", "--base-port", "0", "--no-out",
+                                             "--control-port", "0", "--duration", "55")
+    return fp, client_factory(fp.ports[1])
+
+
+def _link_stats(fp: FleetProcess) -> dict[str, Any]:
+    assert fp.control_port is not None
+    stats: dict[str, Any] = json.loads(control(fp.control_port, "stats"))["vehicles"]["1"]
+    return stats
+
+
+def _no_link_errors(fp: FleetProcess) -> None:
+    st = _link_stats(fp)
+    assert (st["handler_errors"], st["step_errors"]) == (0, 0), st
 
 
 # ------------------------------------------------------------------------- pure pieces
@@ -81,10 +115,16 @@ def test_stream_frames_coalesced_per_step_and_phased_per_vehicle(coalesce: bool)
     rates = {ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
              ml.MAVLINK_MSG_ID_ATTITUDE: 50.0, ml.MAVLINK_MSG_ID_VFR_HUD: 50.0}
     sent: dict[int, list[tuple[int, bytes]]] = {1: [], 2: []}
+    step = [0]  # the step being ticked, recorded with each datagram
+
+    def sender(sid: int) -> Callable[[bytes, tuple[str, int]], None]:
+        return lambda b, a: sent[sid].append((step[0], b))
+
     links = [VehicleLink(SimVehicle(sid), home=mav.DEFAULT_HOME, stream_rates_hz=rates, coalesce=coalesce,
-                         send=lambda b, a, sid=sid: sent[sid].append((k, b)), outs=[(LOOPBACK, 9)])
+                         send=sender(sid), outs=[(LOOPBACK, 9)])
              for sid in (1, 2)]
     for k in range(1, 101):  # one second at 100 Hz
+        step[0] = k
         for link in links:
             link.tick(k * 0.01)
     for sid, link in zip((1, 2), links, strict=True):
@@ -160,11 +200,14 @@ def test_link_logic_without_sockets() -> None:
 # ---------------------------------------------------------------------- over the wire
 
 
-def test_fleet_identity_heartbeat_and_stream_rates(fleet_factory: Any, client_factory: Any) -> None:
+def test_fleet_identity_heartbeat_and_stream_rates(fleet_process_factory: Any, client_factory: Any) -> None:
     merged = client_factory(0)  # the merged "GCS tool" port: every vehicle streams to it
-    fleet = fleet_factory(count=3, outs=[f"{LOOPBACK}:{merged.port}"])
+    # a subprocess: the measured rates are the fleet's, not the test interpreter's scheduling
+    fp: FleetProcess = fleet_process_factory("--count", "3", "--base-port", "0", "--out",
+                                             f"{LOOPBACK}:{merged.port}", "--duration", "55")
+    assert sorted(fp.ports) == [1, 2, 3]
     clients = {}
-    for sysid, port in zip(fleet.fleet.sysids, fleet.ports, strict=True):
+    for sysid, port in sorted(fp.ports.items()):
         c = client_factory(port)
         c.heartbeat()
         clients[sysid] = c
@@ -475,9 +518,9 @@ def _stream_and_measure(c: MavClient, ref: Any, t_start: float, t_end: float, t_
     return errors
 
 
-def test_setpoint_stream_tracked_straight_and_on_circle(fleet_factory: Any, client_factory: Any) -> None:
-    fleet = fleet_factory()
-    c = client_factory(fleet.ports[0])
+def test_setpoint_stream_tracked_straight_and_on_circle(fleet_process_factory: Any,
+                                                       client_factory: Any) -> None:
+    fp, c = _fleet_subprocess(fleet_process_factory, client_factory)
     c.heartbeat()
     _, lp = c.wait_for("LOCAL_POSITION_NED", timeout=3)
     v0 = 10.0 * math.pi
@@ -509,10 +552,12 @@ def test_setpoint_stream_tracked_straight_and_on_circle(fleet_factory: Any, clie
 
     print(f"tracking: straight max {max(err_line):.2f} m rms {rms(err_line):.2f} m; "
           f"circle max {max(err_circle):.2f} m rms {rms(err_circle):.2f} m")
-    assert max(err_line) < 5.0
-    assert max(err_circle) < 5.0
-    st = fleet.fleet.link(1).stats
-    assert st.setpoints_accepted > 300 and st.setpoints_rejected == 0
+    # measured 0.05-0.3 m max; the bound leaves room for setpoints delayed on a loaded machine
+    assert max(err_line) < TRACKING_MAX_M and max(err_circle) < TRACKING_MAX_M
+    assert rms(err_line) < TRACKING_RMS_M and rms(err_circle) < TRACKING_RMS_M
+    st = _link_stats(fp)
+    assert st["setpoints_accepted"] > 300 and st["setpoints_rejected"] == 0
+    _no_link_errors(fp)
     # the active setpoint is reported back
     _, tgt = c.wait_for("POSITION_TARGET_LOCAL_NED", timeout=1, since=time.monotonic() - 1)
     assert tgt.coordinate_frame == ml.MAV_FRAME_LOCAL_NED
@@ -544,10 +589,12 @@ def test_setpoint_stream_converges_from_an_offset(fleet_factory: Any, client_fac
     assert max(settled) < 5.0
 
 
-def test_guided_timeout_failsafe_fires_on_time(fleet_factory: Any, client_factory: Any) -> None:
-    fleet = fleet_factory(params={"GUID_TIMEOUT": 1.0})
-    c = client_factory(fleet.ports[0])
+def test_guided_timeout_failsafe_fires_on_time(fleet_process_factory: Any, client_factory: Any) -> None:
+    fp, c = _fleet_subprocess(fleet_process_factory, client_factory)
     c.heartbeat()
+    c.request(ml.MAVLink_param_set_message(1, 1, b"GUID_TIMEOUT", 1.0, ml.MAV_PARAM_TYPE_REAL32),
+              lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_TIMEOUT"
+              and m.param_value == 1.0)
     c.set_interval(1, ml.MAVLINK_MSG_ID_HEARTBEAT, 50.0)  # 20 ms heartbeat resolution for the timing
     _, lp = c.wait_for("LOCAL_POSITION_NED", timeout=3)
     v0 = 10.0 * math.pi
@@ -566,20 +613,22 @@ def test_guided_timeout_failsafe_fires_on_time(fleet_factory: Any, client_factor
     err_text = (t_text - t_last) - 1.0
     print(f"GUID_TIMEOUT 1.0 s: mode change seen after {t_mode - t_last:.3f} s (error {err_hb:+.3f}), "
           f"STATUSTEXT after {t_text - t_last:.3f} s (error {err_text:+.3f})")
-    assert abs(err_hb) < 0.2 and abs(err_text) < 0.2
+    # never early (the vehicle receives the last setpoint after t_last, and the client sees the mode
+    # after it changed), and late by at most one 100 Hz step plus the 20 ms heartbeat interval plus
+    # loopback delivery on a loaded machine (measured +0.008 s STATUSTEXT, +0.02 s heartbeat)
+    assert -TIMING_EARLY_S <= err_text < FAILSAFE_LATE_S and -TIMING_EARLY_S <= err_hb < FAILSAFE_LATE_S
     assert txt.severity == ml.MAV_SEVERITY_WARNING
+    _no_link_errors(fp)
 
 
-def test_gcs_heartbeat_failsafe_fires_on_time(fleet_factory: Any, client_factory: Any) -> None:
-    fleet = fleet_factory()
-    c = client_factory(fleet.ports[0])  # sysid 255 = MAV_GCS_SYSID
+def test_gcs_heartbeat_failsafe_fires_on_time(fleet_process_factory: Any, client_factory: Any) -> None:
+    fp, c = _fleet_subprocess(fleet_process_factory, client_factory)  # client: sysid 255 = MAV_GCS_SYSID
     c.heartbeat()
     c.set_interval(1, ml.MAVLINK_MSG_ID_HEARTBEAT, 50.0)
     for name, value in (("FS_GCS_ENABL", 1), ("FS_LONG_TIMEOUT", 1.5), ("FS_LONG_ACTN", 1)):
         c.request(ml.MAVLink_param_set_message(1, 1, name.encode(), float(value), ml.MAV_PARAM_TYPE_REAL32),
-                  lambda m, n=name, v=value: m.get_type() == "PARAM_VALUE" and m.param_id == n
-                  and m.param_value == v)
-    other = client_factory(fleet.ports[0], sysid=200)  # heartbeats of another GCS do not count
+                  _param_echo(name, value))
+    other = client_factory(fp.ports[1], sysid=200)  # heartbeats of another GCS do not count
     t_last = 0.0
     for _ in range(10):
         c.heartbeat()
@@ -597,11 +646,14 @@ def test_gcs_heartbeat_failsafe_fires_on_time(fleet_factory: Any, client_factory
     err = (t_mode - t_last) - 1.5
     print(f"FS_LONG_TIMEOUT 1.5 s: RTL seen after {t_mode - t_last:.3f} s (error {err:+.3f}); "
           f"STATUSTEXT error {(t_text - t_last) - 1.5:+.3f}")
-    assert abs(err) < 0.2 and abs((t_text - t_last) - 1.5) < 0.2
+    err_text = (t_text - t_last) - 1.5
+    # never early; late by at most a step + a heartbeat interval + delivery (measured +0.008 s)
+    assert -TIMING_EARLY_S <= err < FAILSAFE_LATE_S and -TIMING_EARLY_S <= err_text < FAILSAFE_LATE_S
     _, hb = c.wait_for(_hb_from(1, RTL), timeout=1)
     assert hb.system_status == ml.MAV_STATE_CRITICAL
     c.heartbeat()  # the GCS is back: failsafe clears, mode stays RTL (ArduPlane)
     c.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "Cleared" in m.text, timeout=2)
+    _no_link_errors(fp)
 
 
 def test_fault_parameter_halves_thrust(fleet_factory: Any, client_factory: Any) -> None:
@@ -715,6 +767,7 @@ def test_random_datagrams_do_not_stop_telemetry(fleet_factory: Any, client_facto
     base_invalid = link.stats.rx_invalid_datagrams
     t0 = time.monotonic()
     burst = 100
+    flood_s = 1.0  # paced to last at least this long: the telemetry check below always has a window
     for k in range(0, len(datagrams), burst):
         for d in datagrams[k:k + burst]:
             c.send_raw(d)
@@ -722,9 +775,12 @@ def test_random_datagrams_do_not_stop_telemetry(fleet_factory: Any, client_facto
         # bounded in flight: wait until processed (the kernel may drop a few under load: move on)
         while link.stats.rx_datagrams - base < k + burst and time.monotonic() < deadline:
             time.sleep(0.002)
+        time.sleep(max(0.0, t0 + flood_s * (k + burst) / len(datagrams) - time.monotonic()))
         assert time.monotonic() - t0 < 30
     t1 = time.monotonic()
-    time.sleep(0.05)
+    deadline = t1 + 1.0  # the last burst's datagrams: processed, or dropped by the kernel
+    while link.stats.rx_datagrams - base < len(datagrams) and time.monotonic() < deadline:
+        time.sleep(0.005)
     st = link.stats
     received = st.rx_datagrams - base
     print(f"fuzz: 10000 datagrams sent in {t1 - t0:.2f} s, {received} received; "
@@ -739,8 +795,9 @@ def test_random_datagrams_do_not_stop_telemetry(fleet_factory: Any, client_facto
     assert st.handler_errors == 0 and st.step_errors == 0
     assert fleet.fleet.vehicles[0].mode == GUIDED and fleet.fleet.vehicles[0].armed  # nothing got through
     during = [t for t, _ in c.messages("LOCAL_POSITION_NED", since=t0) if t <= t1]
-    if t1 - t0 > 0.5:
-        assert len(during) / (t1 - t0) > 40.0  # telemetry kept flowing during the flood
+    assert t1 - t0 >= flood_s
+    print(f"fuzz: LOCAL_POSITION_NED during the flood {len(during) / (t1 - t0):.1f} Hz (50 Hz stream)")
+    assert len(during) / (t1 - t0) > 40.0  # telemetry kept flowing during the flood (80 % of 50 Hz)
 
 
 def test_signing_rejects_unsigned_and_accepts_signed(fleet_factory: Any, client_factory: Any) -> None:
@@ -835,6 +892,8 @@ def test_handler_exception_and_unknown_types_survive(fleet_factory: Any, client_
     def boom(*_a: Any) -> bool:
         raise RuntimeError("injected handler failure")
 
+    fleet.expect_errors(1, 3)  # the teardown check: exactly the three injected failures
+    caplog.set_level(logging.INFO, logger="vehicle_sim")
     fleet.call(lambda: setattr(vehicle, "on_setpoint", boom))
     for _ in range(3):
         c.send(ml.MAVLink_set_position_target_local_ned_message(
@@ -844,7 +903,8 @@ def test_handler_exception_and_unknown_types_survive(fleet_factory: Any, client_
     c.wait_for("LOCAL_POSITION_NED", timeout=1, since=t0 + 0.1)
     st = fleet.fleet.link(1).stats
     assert st.handler_errors == 3 and st.rx_unhandled == 3
-    assert sum("GPS_INPUT" in r.getMessage() for r in caplog.records) <= 1
+    # the unhandled type is logged once per vehicle, not once per message
+    assert sum("GPS_INPUT" in r.getMessage() for r in caplog.records) == 1, caplog.records
 
 
 # ------------------------------------------------------------------- routing (merged port)
