@@ -18,11 +18,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
-import os
 import re
-import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -32,6 +29,7 @@ from gcs.links.fleet_link import FleetLinkError
 from gcs.offline.config import SCENARIO_DIR, Method, ScenarioConfig, ScenarioFileError, load_scenario
 from gcs.offline.simulator import formation_vectors, prepare_run, simulate
 from gcs.service.config import build_serve_config
+from gcs.service.harness import fly_with_fleet
 from gcs.service.runner import LiveService, ServiceError
 from gcs.service.scenario import ScenarioPlan
 
@@ -39,7 +37,6 @@ __all__ = ["fleet_file_for", "fleet_stats", "resolve_scenario", "run_compare"]
 
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
-REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
 def fleet_file_for(cfg: ScenarioConfig, gcs_port: int) -> str:
@@ -77,46 +74,13 @@ async def _live(cfg: ScenarioConfig, workdir: Path, say: Any) -> dict[str, Any]:
     })
     plan = ScenarioPlan.build(cfg, serve.fleet.sysids)
     service = LiveService(serve, scenario=plan, tlog_path=workdir / "compare.tlog", say=say)
-    fleet: asyncio.subprocess.Process | None = None
-    started = asyncio.Event()
+    fleet_file = workdir / "fleet.toml"
 
-    def _ready(svc: LiveService) -> None:
-        started.set()
-
-    run = asyncio.create_task(service.run(on_ready=_ready))
-    try:
-        waiter = asyncio.create_task(started.wait())
-        await asyncio.wait({run, waiter}, return_when=asyncio.FIRST_COMPLETED)
-        if run.done():
-            await run  # raises the start-up error
-        port = service.link.local_addr[1]
-        fleet_file = workdir / "fleet.toml"
+    def fleet_args(port: int) -> list[str]:
         fleet_file.write_text(fleet_file_for(cfg, port))
-        env = dict(os.environ)
-        env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-        with (workdir / "fleet.stdout").open("wb") as fout, (workdir / "fleet.stderr").open("wb") as ferr:
-            fleet = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "vehicle_sim.cli", "--config", str(fleet_file), stdout=fout,
-                stderr=ferr, env=env)
-        exited = asyncio.create_task(fleet.wait())
-        await asyncio.wait({run, exited}, return_when=asyncio.FIRST_COMPLETED)
-        if not run.done():  # the fleet died under the service: say why instead of waiting for a timeout
-            reason = _last_line(workdir / "fleet.stderr") or f"exit code {fleet.returncode}"
-            raise ServiceError(f"the vehicle-sim fleet stopped: {reason}")
-        exited.cancel()
-        await run
-    finally:
-        if not run.done():
-            run.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await run
-        if fleet is not None and fleet.returncode is None:
-            fleet.send_signal(signal.SIGINT)
-            try:
-                await asyncio.wait_for(fleet.wait(), 10.0)
-            except TimeoutError:
-                fleet.kill()
-                await fleet.wait()
+        return ["--config", str(fleet_file)]
+
+    await fly_with_fleet(service, fleet_args, workdir)
     result = service.result()
     if "ace" not in result:
         raise ServiceError("the live run recorded no ticks")
@@ -143,12 +107,6 @@ def fleet_stats(stdout: Path) -> dict[str, float]:
             "max_lag_ms": float(m.group(4))}
 
 
-def _last_line(path: Path) -> str:
-    try:
-        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
-    except OSError:
-        return ""
-    return lines[-1] if lines else ""
 
 
 def resolve_scenario(text: str) -> Path:

@@ -13,7 +13,8 @@ over Zenoh as ``gcs drill`` sends them:
 
 It ends by itself after ``--duration`` s and writes ``--out`` (default ``demo-out/``): ``report.json``
 (``events``, ``ace_timeline``, ``link_loss``, ``checks``), ``events.jsonl``, the session tlog, the fleet's
-log and PNG plots (trajectories, errors, ACE with the decisions marked); stdout gets a short summary.
+output (``fleet.stdout``, ``fleet.stderr``) and PNG plots (trajectories, errors, ACE with the decisions
+marked); stdout gets a short summary.
 Exit 0 when every check passed, 1 when one failed (the summary says which), 2 on bad options.
 """
 

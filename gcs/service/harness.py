@@ -1,8 +1,10 @@
 """A loopback fleet for an in-process service: ``vehicle-sim`` as a subprocess streaming to the service.
 
-Used by ``gcs demo`` (and ``gcs compare``): the service binds its MAVLink port first (port 0: an
+Used by ``gcs demo`` and ``gcs compare``: the service binds its MAVLink port first (port 0: an
 ephemeral one), then the fleet starts with ``--out`` pointing at it, so runs never collide on fixed
-ports. The fleet is stopped with SIGINT (then SIGKILL after ``stop_timeout_s``) in ``finally``.
+ports. The fleet's output goes to ``fleet.stdout`` / ``fleet.stderr`` in the work directory; a fleet
+that dies under the service ends the run with its last error line instead of a start-up timeout. The
+fleet is stopped with SIGINT (then SIGKILL after ``stop_timeout_s``) in ``finally``.
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from gcs.service.runner import LiveService
+from gcs.service.runner import LiveService, ServiceError
 
-__all__ = ["REPO_ROOT", "fly_with_fleet"]
+__all__ = ["REPO_ROOT", "fly_with_fleet", "last_line"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -43,12 +45,17 @@ async def fly_with_fleet(service: LiveService, fleet_args: Callable[[int], Seque
         port = service.link.local_addr[1]
         env = dict(os.environ)
         env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-        with (workdir / "fleet.log").open("wb") as log:
+        with (workdir / "fleet.stdout").open("wb") as fout, (workdir / "fleet.stderr").open("wb") as ferr:
             fleet = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "vehicle_sim.cli", *fleet_args(port),
-                stdout=log, stderr=asyncio.subprocess.STDOUT, env=env)
+                sys.executable, "-m", "vehicle_sim.cli", *fleet_args(port), stdout=fout, stderr=ferr, env=env)
         if during is not None:
             script = asyncio.create_task(during(service))
+        exited = asyncio.create_task(fleet.wait())
+        await asyncio.wait({run, exited}, return_when=asyncio.FIRST_COMPLETED)
+        if not run.done():  # the fleet died under the service: say why instead of waiting for a timeout
+            reason = last_line(workdir / "fleet.stderr") or f"exit code {fleet.returncode}"
+            raise ServiceError(f"the vehicle-sim fleet stopped: {reason}")
+        exited.cancel()
         return await run
     finally:
         if script is not None and not script.done():
@@ -66,3 +73,12 @@ async def fly_with_fleet(service: LiveService, fleet_args: Callable[[int], Seque
             except TimeoutError:
                 fleet.kill()
                 await fleet.wait()
+
+
+def last_line(path: Path) -> str:
+    """The last non-empty line of a text file ("" when it is missing or empty)."""
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1] if lines else ""
