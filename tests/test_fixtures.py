@@ -63,7 +63,7 @@ def test_swallowed_handler_errors_fail_the_teardown_check() -> None:
 def test_fleet_process_start_failure_reports_its_stderr() -> None:
     t0 = time.monotonic()
     with pytest.raises(AssertionError) as info:
-        FleetProcess(["--count", "1", "--bind", "10.0.0.1"])  # refused: loopback only
+        FleetProcess(["--count", "1", "--bind", "203.0.113.1"])  # refused: loopback only (TEST-NET-3)
     text = str(info.value)
     assert "exited with code 2" in text and "is not loopback" in text, text  # its own stderr line
     assert "I/O operation on closed file" not in text

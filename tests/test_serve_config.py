@@ -28,7 +28,7 @@ def test_the_example_file_holds_the_defaults() -> None:
     ({"fleet": {"followers": [2, 2]}}, "fleet.followers", "distinct"),
     ({"control": {"lambda_interval": [5.0, 1.0]}}, "control.lambda_interval", "0 < lo < hi"),
     ({"control": {"h": [[10.0, 10.0]]}}, "control.h", "1 offsets for 4 followers"),
-    ({"bus": {"connect": ["tcp/10.0.0.1:7447"]}}, "bus.connect", "not a loopback address"),
+    ({"bus": {"connect": ["tcp/198.51.100.7:7447"]}}, "bus.connect", "not a loopback address"),
     ({"bus": {"listen": ["bogus"]}}, "bus.listen", "expected PROTOCOL/HOST:PORT"),
     ({"bus": {"state_hz": 0}}, "bus.state_hz", "greater than 0"),
     ({"control": {"topology": "ring"}}, "control.topology", "full"),
