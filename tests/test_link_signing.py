@@ -90,3 +90,15 @@ def test_replay_record_rule() -> None:
 def test_policy_needs_a_32_byte_key() -> None:
     with pytest.raises(SigningKeyError, match="32 bytes"):
         SigningPolicy(b"short")
+
+
+def test_rejected_verdicts_count_on_the_stats_that_name_them() -> None:
+    from types import SimpleNamespace
+
+    from protocol.link.signing import Verdict
+
+    st = SimpleNamespace(rx_unsigned_rejected=0, rx_bad_signature=0, rx_replay=0)
+    for v in (Verdict.UNSIGNED_REJECTED, Verdict.BAD_SIGNATURE, Verdict.REPLAY, Verdict.REPLAY,
+              Verdict.SIGNED_OK, Verdict.UNSIGNED_ACCEPTED):
+        v.count_rejection(st)
+    assert (st.rx_unsigned_rejected, st.rx_bad_signature, st.rx_replay) == (1, 1, 2)

@@ -301,13 +301,7 @@ class VehicleLink:
         verdict = self.signing.check(msg, require=self._signing_required(), source=addr)
         if verdict.accepted:
             return verdict
-        st = self.stats
-        if verdict is Verdict.UNSIGNED_REJECTED:
-            st.rx_unsigned_rejected += 1
-        elif verdict is Verdict.BAD_SIGNATURE:
-            st.rx_bad_signature += 1
-        else:
-            st.rx_replay += 1
+        verdict.count_rejection(self.stats)
         return None
 
     def _signing_required(self) -> bool:

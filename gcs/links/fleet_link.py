@@ -40,7 +40,6 @@ from protocol.link import (
     SigningPolicy,
     TlogWriter,
     UdpEndpoint,
-    Verdict,
     open_udp,
     target_system_of,
 )
@@ -242,13 +241,7 @@ class FleetLink:
         verdict = self._signing.check(msg)
         if verdict.accepted:
             return True
-        st = self.counters
-        if verdict is Verdict.UNSIGNED_REJECTED:
-            st.rx_unsigned_rejected += 1
-        elif verdict is Verdict.BAD_SIGNATURE:
-            st.rx_bad_signature += 1
-        else:
-            st.rx_replay += 1
+        verdict.count_rejection(self.counters)
         return False
 
     def _handle_tool(self, data: bytes, addr: Addr, t: float) -> None:

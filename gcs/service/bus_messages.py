@@ -104,8 +104,7 @@ def topology_msg(t_s: float, epoch: int, top: Topology, followers: Sequence[int]
 def link_msg(sysid: int, *, up: bool, age_s: float, rate_hz: float, loss_fraction: float,
              address: tuple[str, int] | None) -> LinkMsg:
     return LinkMsg(sysid=sysid, up=up, age_s=max(0.0, age_s) if math.isfinite(age_s) else None,
-                   rate_hz=max(0.0, float(finite(rate_hz, 0.0) or 0.0)),
-                   loss_fraction=min(1.0, max(0.0, float(finite(loss_fraction, 0.0) or 0.0))),
+                   rate_hz=max(0.0, _num(rate_hz)), loss_fraction=min(1.0, max(0.0, _num(loss_fraction))),
                    address=f"{address[0]}:{address[1]}" if address else None)
 
 

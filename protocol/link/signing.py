@@ -182,6 +182,13 @@ class Verdict(enum.Enum):
     def accepted(self) -> bool:
         return self in (Verdict.UNSIGNED_ACCEPTED, Verdict.SIGNED_OK)
 
+    def count_rejection(self, counters: object) -> None:
+        """Add one to the ``rx_<verdict>`` counter of a rejected frame on ``counters`` (both sides'
+        stats objects name them ``rx_unsigned_rejected``, ``rx_bad_signature``, ``rx_replay``)."""
+        if not self.accepted:
+            name = f"rx_{self.value}"
+            setattr(counters, name, getattr(counters, name) + 1)
+
 
 #: A signing stream: (link id, source sysid, source compid).
 Stream = tuple[int, int, int]
