@@ -17,8 +17,8 @@ from typing import Any
 from protocol import mavlink as mav
 from protocol.link import DatagramParser, Encoder
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim.link import VehicleLink
-from vehicle_sim.vehicle import SimVehicle
+from vehicle_sim.endpoint.link import VehicleLink
+from vehicle_sim.model.vehicle import SimVehicle
 
 LOOPBACK = "127.0.0.1"
 GCS_ADDR = (LOOPBACK, 14550)

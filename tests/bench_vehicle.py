@@ -42,9 +42,9 @@ from typing import Any
 
 from protocol import mavlink as mav
 from vehicle_sim.config import build_config
+from vehicle_sim.endpoint.link import VehicleLink
 from vehicle_sim.fleet import Fleet
-from vehicle_sim.link import VehicleLink
-from vehicle_sim.vehicle import SimVehicle, line_formation
+from vehicle_sim.model.vehicle import SimVehicle, line_formation
 
 LATE_FRACTION_MAX = 0.01
 TRIAL_S = 3.0

@@ -10,10 +10,10 @@ import pytest
 
 from protocol import mavlink as pm
 from protocol.mavlink import PlaneMode
-from vehicle_sim.autopilot import Autopilot, Setpoint
-from vehicle_sim.dynamics import AirframeParams, PlaneState
-from vehicle_sim.params import ParamStore
-from vehicle_sim.vehicle import SimVehicle
+from vehicle_sim.model.autopilot import Autopilot, Setpoint
+from vehicle_sim.model.dynamics import AirframeParams, PlaneState
+from vehicle_sim.model.params import ParamStore
+from vehicle_sim.model.vehicle import SimVehicle
 
 V0 = 10.0 * math.pi
 DT = 0.01

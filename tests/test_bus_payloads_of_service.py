@@ -17,8 +17,8 @@ from gcs.service.formation_loop import TickSnapshot, VehicleSnapshot
 from protocol import ardupilot, messages
 from protocol.commands import ClearDrill, FaultDrill, LinkLossDrill
 from protocol.faults import FaultKind
-from vehicle_sim.faults import FaultConfig
-from vehicle_sim.params import ParamStore
+from vehicle_sim.model.faults import FaultConfig
+from vehicle_sim.model.params import ParamStore
 
 FOLLOWERS = (2, 3, 4, 5)
 

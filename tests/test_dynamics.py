@@ -10,7 +10,7 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vehicle_sim.dynamics import (
+from vehicle_sim.model.dynamics import (
     ActuatorCommand,
     AirframeParams,
     PlaneState,

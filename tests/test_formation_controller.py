@@ -108,8 +108,8 @@ def test_live_loop_with_the_vehicle_model_matches_offline_ace(mode: str, rel: fl
     """The nonlinear vehicle model with its GUIDED tracking loop, fed the setpoints at 50 Hz (vehicle
     physics at 100 Hz), on live_transient: ACE within 1 % of the offline ACE with the reference-model
     setpoints (3 % when the setpoint is the estimate)."""
-    from vehicle_sim.dynamics import PlaneState
-    from vehicle_sim.vehicle import Setpoint, SimVehicle
+    from vehicle_sim.model.dynamics import PlaneState
+    from vehicle_sim.model.vehicle import Setpoint, SimVehicle
 
     dt = 0.02
     cfg = shipped_scenario("live_transient")

@@ -26,8 +26,8 @@ DT, OMEGA, RADIUS = 0.02, math.pi / 20, 200.0
 
 def _fly(gap: tuple[float, float] | None, seconds: float = 60.0) -> np.ndarray:
     """|error| of follower 4 per tick."""
-    from vehicle_sim.dynamics import PlaneState
-    from vehicle_sim.vehicle import Setpoint, SimVehicle
+    from vehicle_sim.model.dynamics import PlaneState
+    from vehicle_sim.model.vehicle import Setpoint, SimVehicle
 
     plant = model.paper_plant()
     design, obs = default_design()

@@ -20,8 +20,8 @@ def _fly(gap: tuple[float, float] | None, heading_offset_deg: float = 25.0) -> t
     """Worst reference-aircraft position gap (m), follower 2's error at 20 s and at 30 s (m)."""
     from gcs.offline import simulator
     from gcs.offline.config import shipped_scenario
-    from vehicle_sim.dynamics import PlaneState
-    from vehicle_sim.vehicle import Setpoint, SimVehicle
+    from vehicle_sim.model.dynamics import PlaneState
+    from vehicle_sim.model.vehicle import Setpoint, SimVehicle
 
     dt = 0.02
     cfg = shipped_scenario("live_transient")

@@ -30,7 +30,7 @@ import pytest
 from protocol import mavlink as mav
 from protocol.mavlink import mavlink2 as ml
 from tests.conftest import LOOPBACK, FleetProcess, MavClient, require_tool
-from vehicle_sim.params import PARAM_SPECS
+from vehicle_sim.model.params import PARAM_SPECS
 
 pytestmark = [pytest.mark.interop, pytest.mark.timeout(60)]
 

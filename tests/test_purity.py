@@ -21,7 +21,7 @@ PURE_FILES = sorted(
         ROOT / "protocol" / "faults.py",
         ROOT / "protocol" / "sim_params.py",
         ROOT / "protocol" / "ardupilot.py",
-        *(ROOT / "vehicle_sim" / f"{m}.py" for m in ("dynamics", "autopilot", "faults", "params", "vehicle")),
+        *ROOT.glob("vehicle_sim/model/*.py"),
     ]
 )
 ALLOWED_THIRD_PARTY = {"numpy", "scipy", "cvxpy"}
@@ -31,7 +31,7 @@ ALLOWED_FIRST_PARTY = {
     "protocol.faults",
     "protocol.sim_params",
     "protocol.ardupilot",
-    *(f"vehicle_sim.{m}" for m in ("dynamics", "autopilot", "faults", "params", "vehicle")),
+    "vehicle_sim.model",
 }
 FORBIDDEN = {"asyncio", "socket", "selectors", "ssl", "zenoh", "pymavlink", "subprocess", "threading.Timer"}
 #: First-party packages no pure core may import, whatever ALLOWED_FIRST_PARTY says.

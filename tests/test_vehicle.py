@@ -8,9 +8,9 @@ import pytest
 
 from protocol import mavlink as mav
 from protocol.mavlink import PlaneMode
-from vehicle_sim.dynamics import PlaneState
-from vehicle_sim.params import PARAM_SPECS, ParamError, ParamStore
-from vehicle_sim.vehicle import Setpoint, SimVehicle, VehicleEvent, line_formation
+from vehicle_sim.model.dynamics import PlaneState
+from vehicle_sim.model.params import PARAM_SPECS, ParamError, ParamStore
+from vehicle_sim.model.vehicle import Setpoint, SimVehicle, VehicleEvent, line_formation
 
 V0 = 10.0 * math.pi
 DT = 0.01
@@ -353,7 +353,7 @@ def test_initial_state_override() -> None:
 def test_telemetry_snapshot_is_a_complete_frozen_telemetry() -> None:
     import dataclasses
 
-    from vehicle_sim.vehicle import Telemetry
+    from vehicle_sim.model.vehicle import Telemetry
 
     v = SimVehicle(3, initial=PlaneState(5.0, -7.0, 120.0, 30.0, 0.4))
     v.step(0.01, 0.01)

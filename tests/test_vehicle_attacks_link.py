@@ -16,11 +16,11 @@ from protocol.link.peers import PROBATION_TIMEOUT_S, PeerTable
 from protocol.mavlink import mavlink2 as ml
 from tests.attack_helpers import GCS_ADDR, LOOPBACK, HeartbeatPump, Wire, flood_from_new_ports, gcs_heartbeat
 from tests.conftest import FleetProcess, control
-from vehicle_sim import streams
 from vehicle_sim.config import build_config
 from vehicle_sim.control_port import REPLY_MAX, control_command
+from vehicle_sim.endpoint import streams
+from vehicle_sim.endpoint.link import VehicleLink
 from vehicle_sim.fleet import Fleet
-from vehicle_sim.link import VehicleLink
 
 pytestmark = pytest.mark.timeout(90)
 

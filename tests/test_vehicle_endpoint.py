@@ -28,9 +28,9 @@ from tests.vehicle_endpoint_support import (
     hb_from,
     rate_of,
 )
+from vehicle_sim.endpoint.link import VehicleLink
+from vehicle_sim.endpoint.streams import vehicle_uid
 from vehicle_sim.fault_schedule import FaultSchedule
-from vehicle_sim.link import VehicleLink
-from vehicle_sim.streams import vehicle_uid
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -63,7 +63,7 @@ def _mids(datagram: bytes) -> list[int]:
 
 @pytest.mark.parametrize("coalesce", [True, False])
 def test_stream_frames_coalesced_per_step_and_phased_per_vehicle(coalesce: bool) -> None:
-    from vehicle_sim.vehicle import SimVehicle
+    from vehicle_sim.model.vehicle import SimVehicle
 
     rates = {ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
              ml.MAVLINK_MSG_ID_ATTITUDE: 50.0, ml.MAVLINK_MSG_ID_VFR_HUD: 50.0}
@@ -135,7 +135,7 @@ def test_uids_are_unique_per_vehicle_and_fleet() -> None:
 
 def test_link_logic_without_sockets() -> None:
     """VehicleLink is I/O-free: frames out through the injected send()."""
-    from vehicle_sim.vehicle import SimVehicle
+    from vehicle_sim.model.vehicle import SimVehicle
 
     sent: list[tuple[bytes, tuple[str, int]]] = []
     link = VehicleLink(SimVehicle(7), home=mav.DEFAULT_HOME,

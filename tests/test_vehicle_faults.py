@@ -11,11 +11,11 @@ from hypothesis import strategies as st
 from protocol import mavlink as mav
 from protocol.faults import NO_FAULT, FaultKind
 from protocol.mavlink import PlaneMode
-from vehicle_sim.autopilot import Setpoint
-from vehicle_sim.dynamics import ActuatorCommand, AirframeParams, PlaneState
-from vehicle_sim.faults import FaultConfig, apply
-from vehicle_sim.params import ParamStore
-from vehicle_sim.vehicle import SimVehicle
+from vehicle_sim.model.autopilot import Setpoint
+from vehicle_sim.model.dynamics import ActuatorCommand, AirframeParams, PlaneState
+from vehicle_sim.model.faults import FaultConfig, apply
+from vehicle_sim.model.params import ParamStore
+from vehicle_sim.model.vehicle import SimVehicle
 
 V0 = 10.0 * math.pi
 DT = 0.01
@@ -214,7 +214,7 @@ def test_params_set_directly_on_store_also_apply() -> None:
 def test_scalar_apply_matches_shared_vectorized_model(kind: int, mu_p: float, mu_b: float, period: float,
                                                       start: float, sat: bool, p: float, b: float,
                                                       t: float) -> None:
-    from vehicle_sim.faults import apply_reference
+    from vehicle_sim.model.faults import apply_reference
 
     params = ParamStore({mav.SIM_FLT_TYPE: kind, mav.SIM_FLT_MU_P: mu_p, mav.SIM_FLT_MU_B: mu_b,
                          mav.SIM_FLT_PERIOD: period, mav.SIM_FLT_START: start,
@@ -231,8 +231,8 @@ def test_sincos_phase_origin_is_sim_flt_t0_and_the_round_trip_of_sim_params() ->
     sin^2/cos^2 phase origin (0 = the boot time)."""
     from protocol.faults import ActuatorFault
     from protocol.sim_params import clear_params, fault_params
-    from vehicle_sim.faults import FaultConfig
-    from vehicle_sim.params import ParamStore
+    from vehicle_sim.model.faults import FaultConfig
+    from vehicle_sim.model.params import ParamStore
 
     fault = ActuatorFault.sincos(0.9, 20.0)
     ps = ParamStore()
@@ -252,7 +252,7 @@ def test_sincos_phase_origin_is_sim_flt_t0_and_the_round_trip_of_sim_params() ->
 
 
 def test_timed_link_cut_starts_after_the_set_and_ends_by_itself() -> None:
-    from vehicle_sim.vehicle import SimVehicle
+    from vehicle_sim.model.vehicle import SimVehicle
 
     v = SimVehicle(1)
     for k in range(1, 11):

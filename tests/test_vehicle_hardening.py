@@ -171,8 +171,8 @@ def test_d11_nan_velocity_echo_reports_ignored(fleet_factory: Any, client_factor
 def test_parameter_cache_follows_every_set() -> None:
     """The autopilot caches the parameters its step reads: every accepted PARAM_SET reaches the next
     command (the cache is keyed on ParamStore.version), a refused one changes nothing."""
-    from vehicle_sim.params import ParamError
-    from vehicle_sim.vehicle import SimVehicle
+    from vehicle_sim.model.params import ParamError
+    from vehicle_sim.model.vehicle import SimVehicle
 
     v = SimVehicle(1)
     ap = v.autopilot

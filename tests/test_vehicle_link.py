@@ -7,11 +7,11 @@ import math
 from protocol import mavlink as mav
 from protocol.link import Channel, DatagramParser, Encoder
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim import commands
-from vehicle_sim.link import VehicleLink
-from vehicle_sim.param_protocol import ParamListQueue
-from vehicle_sim.schedule import StreamSchedule
-from vehicle_sim.vehicle import SimVehicle
+from vehicle_sim.endpoint import commands
+from vehicle_sim.endpoint.link import VehicleLink
+from vehicle_sim.endpoint.param_protocol import ParamListQueue
+from vehicle_sim.endpoint.schedule import StreamSchedule
+from vehicle_sim.model.vehicle import SimVehicle
 
 GCS = ("127.0.0.1", 14550)
 OTHER = ("127.0.0.1", 14551)

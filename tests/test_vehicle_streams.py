@@ -10,10 +10,10 @@ from protocol import ardupilot
 from protocol import mavlink as mav
 from protocol.link import Encoder
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim import streams
 from vehicle_sim.config import TelemetryRates
-from vehicle_sim.link import VehicleLink
-from vehicle_sim.vehicle import Setpoint, SimVehicle, Telemetry, line_formation
+from vehicle_sim.endpoint import streams
+from vehicle_sim.endpoint.link import VehicleLink
+from vehicle_sim.model.vehicle import Setpoint, SimVehicle, Telemetry, line_formation
 
 KEY = bytes(range(1, 33))
 

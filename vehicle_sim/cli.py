@@ -28,8 +28,8 @@ from typing import Any
 
 from protocol.link.signing import SigningKeyError, key_file_is_private, load_key_file
 from vehicle_sim.config import ConfigError, FleetConfig, build_config, read_fleet_file
+from vehicle_sim.endpoint.stats import FleetStats
 from vehicle_sim.fleet import Fleet, FleetError
-from vehicle_sim.stats import FleetStats
 
 PROG = "vehicle-sim"
 EXIT_USAGE = 2

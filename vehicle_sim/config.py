@@ -28,7 +28,7 @@ from pydantic import (
 
 from protocol import mavlink as mav
 from protocol.net import is_loopback_host, parse_host_port
-from vehicle_sim.params import ParamError, ParamStore
+from vehicle_sim.model.params import ParamError, ParamStore
 
 __all__ = [
     "ConfigError",

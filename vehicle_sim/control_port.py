@@ -30,11 +30,11 @@ from typing import TYPE_CHECKING, Any
 
 from protocol import mavlink as mav
 from protocol.net import is_loopback_host
-from vehicle_sim.params import ParamError
+from vehicle_sim.model.params import ParamError
 
 if TYPE_CHECKING:
+    from vehicle_sim.endpoint.link import VehicleLink
     from vehicle_sim.fleet import Fleet
-    from vehicle_sim.link import VehicleLink
 
 __all__ = ["REPLY_MAX", "STATS_PER_PAGE", "ControlError", "ControlProtocol", "control_command",
            "open_control_port"]

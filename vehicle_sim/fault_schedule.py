@@ -7,7 +7,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from vehicle_sim.config import FaultInjection
-from vehicle_sim.params import ParamStore
+from vehicle_sim.model.params import ParamStore
 
 __all__ = ["FaultSchedule"]
 

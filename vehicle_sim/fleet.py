@@ -37,14 +37,14 @@ from protocol.link.scheduler import DeadlineScheduler
 from protocol.link.signing import ReplayRecord
 from protocol.link.udp import UdpBindError, UdpEndpoint, open_udp
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim import streams
 from vehicle_sim.config import FleetConfig
 from vehicle_sim.control_port import open_control_port
+from vehicle_sim.endpoint import streams
+from vehicle_sim.endpoint.link import VehicleLink
+from vehicle_sim.endpoint.stats import FleetStats
 from vehicle_sim.fault_schedule import FaultSchedule
-from vehicle_sim.link import VehicleLink
-from vehicle_sim.params import ParamError, ParamStore
-from vehicle_sim.stats import FleetStats
-from vehicle_sim.vehicle import SimVehicle, line_formation
+from vehicle_sim.model.params import ParamError, ParamStore
+from vehicle_sim.model.vehicle import SimVehicle, line_formation
 
 __all__ = ["Fleet", "FleetError"]
 

@@ -33,7 +33,7 @@ from protocol import mavlink as mav
 from protocol.link.encoder import Encoder
 from protocol.mavlink import mavlink2 as ml
 from vehicle_sim.config import TelemetryRates
-from vehicle_sim.vehicle import Telemetry
+from vehicle_sim.model.vehicle import Telemetry
 
 __all__ = [
     "CAPABILITIES",

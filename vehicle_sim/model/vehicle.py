@@ -24,8 +24,8 @@ from typing import Any
 
 from protocol import ardupilot
 from protocol.ardupilot import SUPPORTED_MODES, PlaneMode
-from vehicle_sim import dynamics
-from vehicle_sim.autopilot import (
+from vehicle_sim.model import dynamics
+from vehicle_sim.model.autopilot import (
     SEV_INFO,
     SEV_NOTICE,
     SEV_WARNING,
@@ -34,10 +34,10 @@ from vehicle_sim.autopilot import (
     Setpoint,
     VehicleEvent,
 )
-from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState
-from vehicle_sim.faults import FAULT_PARAM_NAMES, FaultConfig
-from vehicle_sim.faults import apply as apply_faults
-from vehicle_sim.params import ParamError, ParamStore
+from vehicle_sim.model.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState
+from vehicle_sim.model.faults import FAULT_PARAM_NAMES, FaultConfig
+from vehicle_sim.model.faults import apply as apply_faults
+from vehicle_sim.model.params import ParamError, ParamStore
 
 __all__ = ["FORMATION_HEADING_DEG", "GRAVITY_MPS2", "Setpoint", "SimVehicle", "Telemetry", "VehicleEvent",
            "line_formation"]

@@ -27,7 +27,7 @@ import math
 from collections.abc import Collection, Iterable, Mapping
 
 from protocol.link.peers import Addr, Channel
-from vehicle_sim.streams import STREAM_IDS, STREAMS_BY_ID
+from vehicle_sim.endpoint.streams import STREAM_IDS, STREAMS_BY_ID
 
 __all__ = ["PHASE_SPREAD_STEPS", "StreamSchedule"]
 

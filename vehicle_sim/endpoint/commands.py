@@ -35,10 +35,10 @@ from typing import TYPE_CHECKING
 from protocol import mavlink as mav
 from protocol.link.peers import Channel
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim import streams
+from vehicle_sim.endpoint import streams
 
 if TYPE_CHECKING:
-    from vehicle_sim.link import VehicleLink
+    from vehicle_sim.endpoint.link import VehicleLink
 
 __all__ = ["COMMANDS", "CommandParams", "Denied", "Outcome", "ack", "as_int", "home_messages", "lat_lon_deg",
            "on_command_int", "on_command_long", "run_command", "set_mode_result"]

@@ -29,10 +29,10 @@ from typing import TYPE_CHECKING
 
 from protocol.link.peers import Addr, Channel
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim.params import ParamError, ParamStore
+from vehicle_sim.model.params import ParamError, ParamStore
 
 if TYPE_CHECKING:
-    from vehicle_sim.link import VehicleLink
+    from vehicle_sim.endpoint.link import VehicleLink
 
 __all__ = ["MAX_PENDING_LISTS", "ParamListQueue", "on_param_request_list", "on_param_request_read",
            "on_param_set", "param_value", "pump"]

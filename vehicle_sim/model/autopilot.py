@@ -73,8 +73,14 @@ from dataclasses import dataclass
 
 from protocol import ardupilot
 from protocol.ardupilot import PlaneMode
-from vehicle_sim.dynamics import DEFAULT_AIRFRAME, ActuatorCommand, AirframeParams, PlaneState, make_command
-from vehicle_sim.params import ParamStore
+from vehicle_sim.model.dynamics import (
+    DEFAULT_AIRFRAME,
+    ActuatorCommand,
+    AirframeParams,
+    PlaneState,
+    make_command,
+)
+from vehicle_sim.model.params import ParamStore
 
 __all__ = [
     "MIN_LOITER_RADIUS_M",

@@ -35,11 +35,11 @@ from typing import TYPE_CHECKING
 from protocol import mavlink as mav
 from protocol.link.peers import Channel
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim import commands, param_protocol, streams
-from vehicle_sim.vehicle import Setpoint
+from vehicle_sim.endpoint import commands, param_protocol, streams
+from vehicle_sim.model.vehicle import Setpoint
 
 if TYPE_CHECKING:
-    from vehicle_sim.link import VehicleLink
+    from vehicle_sim.endpoint.link import VehicleLink
 
 __all__ = ["HANDLERS", "IGNORED_TYPES", "Handler", "announce_home"]
 

@@ -23,7 +23,7 @@ from typing import Protocol
 
 from protocol import ardupilot
 from protocol.faults import NO_FAULT, ActuatorFault, FaultKind, Saturation, actuate, fault_rates
-from vehicle_sim.dynamics import ActuatorCommand
+from vehicle_sim.model.dynamics import ActuatorCommand
 
 __all__ = ["FAULT_PARAM_NAMES", "FaultConfig", "apply", "apply_reference", "rates_scalar"]
 

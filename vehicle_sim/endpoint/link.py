@@ -53,12 +53,12 @@ from protocol.link.peers import Addr, Channel, PeerTable
 from protocol.link.router import Deduplicator, Route, Router, route_of, target_system_of
 from protocol.link.signing import ReplayRecord, SigningPolicy, Verdict
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim import param_protocol, streams
-from vehicle_sim.handlers import HANDLERS, IGNORED_TYPES, announce_home
-from vehicle_sim.params import ParamError
-from vehicle_sim.schedule import StreamSchedule
-from vehicle_sim.stats import EndpointStats
-from vehicle_sim.vehicle import SimVehicle
+from vehicle_sim.endpoint import param_protocol, streams
+from vehicle_sim.endpoint.handlers import HANDLERS, IGNORED_TYPES, announce_home
+from vehicle_sim.endpoint.schedule import StreamSchedule
+from vehicle_sim.endpoint.stats import EndpointStats
+from vehicle_sim.model.params import ParamError
+from vehicle_sim.model.vehicle import SimVehicle
 
 __all__ = ["DATAGRAM_MAX", "SendFn", "VehicleLink"]
 
