@@ -30,15 +30,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from protocol import mavlink as mav
 from protocol.link.peers import Channel
 from protocol.mavlink import mavlink2 as ml
 from vehicle_sim.endpoint import streams
-
-if TYPE_CHECKING:
-    from vehicle_sim.endpoint.link import VehicleLink
+from vehicle_sim.endpoint.context import LinkContext
 
 __all__ = ["COMMANDS", "CommandParams", "Denied", "Outcome", "ack", "as_int", "home_messages", "lat_lon_deg",
            "on_command_int", "on_command_long", "run_command", "set_mode_result"]
@@ -95,14 +92,14 @@ class Outcome:
     replies: tuple[ml.MAVLink_message, ...] = ()
 
 
-CommandHandler = Callable[["VehicleLink", Channel, float, CommandParams, "int | None"], Outcome]
+CommandHandler = Callable[["LinkContext", Channel, float, CommandParams, "int | None"], Outcome]
 
 
-def ack(link: VehicleLink, ch: Channel, command: int, result: int) -> None:
+def ack(link: LinkContext, ch: Channel, command: int, result: int) -> None:
     link.reply(ml.MAVLink_command_ack_message(command, result, 0, 0, ch.src_sysid, ch.src_compid), ch)
 
 
-def set_mode_result(link: VehicleLink, mode: int, t: float) -> int:
+def set_mode_result(link: LinkContext, mode: int, t: float) -> int:
     """Switch to ArduPlane mode number ``mode``: DENIED unless implemented, FAILED if refused."""
     try:
         m = mav.PlaneMode(int(mode))
@@ -113,7 +110,7 @@ def set_mode_result(link: VehicleLink, mode: int, t: float) -> int:
     return ml.MAV_RESULT_ACCEPTED if link.vehicle.set_mode(m, t) else ml.MAV_RESULT_FAILED
 
 
-def home_messages(link: VehicleLink) -> list[ml.MAVLink_message]:
+def home_messages(link: LinkContext) -> list[ml.MAVLink_message]:
     """HOME_POSITION and GPS_GLOBAL_ORIGIN, what ArduPilot sends when home is set or asked for."""
     tel = link.vehicle.telemetry()
     out: list[ml.MAVLink_message] = []
@@ -125,13 +122,13 @@ def home_messages(link: VehicleLink) -> list[ml.MAVLink_message]:
 # ------------------------------------------------------------------------------------ handlers
 
 
-def _arm_disarm(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
+def _arm_disarm(link: LinkContext, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
     if p[0] not in (0.0, 1.0):
         return Outcome(ml.MAV_RESULT_DENIED)
     return Outcome(ml.MAV_RESULT_ACCEPTED if link.vehicle.arm(p[0] == 1.0, t) else ml.MAV_RESULT_FAILED)
 
 
-def _do_set_mode(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
+def _do_set_mode(link: LinkContext, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
     """param1 MAV_MODE flags (uint8), param2 the custom mode (uint32)."""
     base, custom = as_int(p[0], 0, 255), as_int(p[1], 0, UINT32_MAX)
     if base & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -139,16 +136,16 @@ def _do_set_mode(link: VehicleLink, ch: Channel, t: float, p: CommandParams, fra
     return Outcome(ml.MAV_RESULT_DENIED)
 
 
-def _return_to_launch(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
+def _return_to_launch(link: LinkContext, ch: Channel, t: float, p: CommandParams,
                       frame: int | None) -> Outcome:
     return Outcome(set_mode_result(link, mav.PlaneMode.RTL, t))
 
 
-def _loiter_unlim(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
+def _loiter_unlim(link: LinkContext, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
     return Outcome(set_mode_result(link, mav.PlaneMode.LOITER, t))
 
 
-def _change_speed(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
+def _change_speed(link: LinkContext, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
     speed = p[1]
     if not math.isfinite(speed):
         return Outcome(ml.MAV_RESULT_DENIED)
@@ -159,7 +156,7 @@ def _change_speed(link: VehicleLink, ch: Channel, t: float, p: CommandParams, fr
     return Outcome(ml.MAV_RESULT_ACCEPTED if link.vehicle.change_speed(speed) else ml.MAV_RESULT_DENIED)
 
 
-def _set_message_interval(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
+def _set_message_interval(link: LinkContext, ch: Channel, t: float, p: CommandParams,
                           frame: int | None) -> Outcome:
     """param1 message id, param2 interval in us: 0 = default, < 0 = off; restarts the stream now."""
     mid, us = as_int(p[0], 0, MSGID_MAX), as_int(p[1])
@@ -169,7 +166,7 @@ def _set_message_interval(link: VehicleLink, ch: Channel, t: float, p: CommandPa
     return Outcome(ml.MAV_RESULT_ACCEPTED)
 
 
-def _get_message_interval(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
+def _get_message_interval(link: LinkContext, ch: Channel, t: float, p: CommandParams,
                           frame: int | None) -> Outcome:
     """MESSAGE_INTERVAL: the interval in us on this channel, -1 = off, 0 = not producible."""
     mid = as_int(p[0], 0, 0xFFFF)  # MESSAGE_INTERVAL.message_id is a uint16
@@ -181,7 +178,7 @@ def _get_message_interval(link: VehicleLink, ch: Channel, t: float, p: CommandPa
     return Outcome(ml.MAV_RESULT_ACCEPTED, (ml.MAVLink_message_interval_message(mid, us),))
 
 
-def _request_message(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
+def _request_message(link: LinkContext, ch: Channel, t: float, p: CommandParams,
                      frame: int | None) -> Outcome:
     stream = streams.STREAMS_BY_ID.get(as_int(p[0], 0, MSGID_MAX))
     if stream is None:
@@ -190,12 +187,12 @@ def _request_message(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
     return Outcome(ml.MAV_RESULT_ACCEPTED, tuple(msgs)) if msgs else Outcome(ml.MAV_RESULT_FAILED)
 
 
-def _request_autopilot_capabilities(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
+def _request_autopilot_capabilities(link: LinkContext, ch: Channel, t: float, p: CommandParams,
                                     frame: int | None) -> Outcome:
     return Outcome(ml.MAV_RESULT_ACCEPTED, (streams.autopilot_version(link),))
 
 
-def _get_home_position(link: VehicleLink, ch: Channel, t: float, p: CommandParams,
+def _get_home_position(link: LinkContext, ch: Channel, t: float, p: CommandParams,
                        frame: int | None) -> Outcome:
     """MAV_CMD_GET_HOME_POSITION (MAVProxy, QGC): home is always set here (at boot)."""
     return Outcome(ml.MAV_RESULT_ACCEPTED, tuple(home_messages(link)))
@@ -226,7 +223,7 @@ def _location(p: CommandParams, frame: int | None) -> tuple[float, float] | None
     return lat_lon_deg(mav.e7_to_deg(xi), mav.e7_to_deg(yi))
 
 
-def _reposition(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
+def _reposition(link: LinkContext, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
     """Guided loiter at (param5, param6) -- COMMAND_LONG: degrees, altitude relative to home;
     COMMAND_INT: degE7 in a GLOBAL(_RELATIVE_ALT)(_INT) frame; none given = the current position
     (see :func:`_location`; out of range: DENIED, as ArduPilot's ``check_latlng``) -- with param1 > 0
@@ -254,7 +251,7 @@ def _reposition(link: VehicleLink, ch: Channel, t: float, p: CommandParams, fram
     return Outcome(ml.MAV_RESULT_ACCEPTED if ok else ml.MAV_RESULT_FAILED)
 
 
-def _do_set_home(link: VehicleLink, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
+def _do_set_home(link: LinkContext, ch: Channel, t: float, p: CommandParams, frame: int | None) -> Outcome:
     """MAV_CMD_DO_SET_HOME as ArduPilot: param1 1 (or no location given) = the current position;
     param1 0 = param5/6 lat/lon and param7 altitude (COMMAND_LONG: AMSL; COMMAND_INT: its frame;
     NaN = the origin's altitude). The RTL target moves there; HOME_POSITION goes to every channel.
@@ -297,7 +294,7 @@ COMMANDS: dict[int, CommandHandler] = {
 }
 
 
-def run_command(link: VehicleLink, ch: Channel, t: float, command: int, p: CommandParams,
+def run_command(link: LinkContext, ch: Channel, t: float, command: int, p: CommandParams,
                 frame: int | None) -> None:
     """Run one command: COMMAND_ACK with its result, then its follow-up messages. A parameter the
     handler cannot use (:class:`Denied`) is answered DENIED; any other exception FAILED, then re-raised
@@ -319,11 +316,11 @@ def run_command(link: VehicleLink, ch: Channel, t: float, command: int, p: Comma
         link.reply(m, ch)
 
 
-def on_command_long(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_command_long(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
     run_command(link, ch, t, msg.command, p, None)
 
 
-def on_command_int(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_command_int(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
     run_command(link, ch, t, msg.command, p, msg.frame)

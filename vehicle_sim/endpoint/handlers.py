@@ -30,22 +30,19 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 from protocol import mavlink as mav
 from protocol.link.peers import Channel
 from protocol.mavlink import mavlink2 as ml
 from vehicle_sim.endpoint import commands, param_protocol, streams
+from vehicle_sim.endpoint.context import LinkContext
 from vehicle_sim.model.vehicle import Setpoint
-
-if TYPE_CHECKING:
-    from vehicle_sim.endpoint.link import VehicleLink
 
 __all__ = ["HANDLERS", "IGNORED_TYPES", "Handler", "announce_home"]
 
 log = logging.getLogger("vehicle_sim.handlers")
 
-Handler = Callable[["VehicleLink", ml.MAVLink_message, Channel, float], None]
+Handler = Callable[["LinkContext", ml.MAVLink_message, Channel, float], None]
 
 #: Messages we receive and deliberately do nothing with (no "unhandled" log for them).
 IGNORED_TYPES = frozenset(
@@ -60,24 +57,24 @@ _FTP_FILE_NOT_FOUND, _FTP_UNKNOWN_COMMAND = 10, 7
 _FTP_OPEN_OPCODES = (4, 6, 13)  # OpenFileRO, CreateFile, OpenFileWO
 
 
-def on_heartbeat(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_heartbeat(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     src = msg.get_srcSystem()
     if src != link.sysid:
         link.vehicle.on_gcs_heartbeat(src, t)
 
 
-def on_timesync(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_timesync(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     if msg.tc1 == 0:
         link.reply(ml.MAVLink_timesync_message(int(t * 1e9), msg.ts1), ch)
 
 
-def on_setup_signing(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_setup_signing(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     if link.log_once("SETUP_SIGNING"):
         log.warning("vehicle %d: SETUP_SIGNING over the air ignored: the key comes from the key file",
                     link.sysid)
 
 
-def on_file_transfer_protocol(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_file_transfer_protocol(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     # NAK payload: seq+1, session, opcode 129 (NAK), size 1, req_opcode, burst 0, pad, offset 0,
     # data[0] = error (10 FileNotFound for the open commands, 7 UnknownCommand otherwise).
     req = bytes(msg.payload)
@@ -96,16 +93,16 @@ def on_file_transfer_protocol(link: VehicleLink, msg: ml.MAVLink_message, ch: Ch
     link.reply(ml.MAVLink_file_transfer_protocol_message(0, ch.src_sysid, ch.src_compid, list(payload)), ch)
 
 
-def on_mission_request_list(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_mission_request_list(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     link.reply(ml.MAVLink_mission_count_message(ch.src_sysid, ch.src_compid, 0,
                                                 getattr(msg, "mission_type", 0)), ch)
 
 
-def on_autopilot_version_request(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_autopilot_version_request(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     link.reply(streams.autopilot_version(link), ch)
 
 
-def on_set_mode(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_set_mode(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     if msg.base_mode & ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         result = commands.set_mode_result(link, msg.custom_mode, t)
     else:
@@ -113,7 +110,7 @@ def on_set_mode(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: floa
     commands.ack(link, ch, ml.MAVLINK_MSG_ID_SET_MODE, result)
 
 
-def on_request_data_stream(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_request_data_stream(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     group = streams.STREAM_GROUPS.get(msg.req_stream_id)
     if group is None:
         return
@@ -140,14 +137,14 @@ def _setpoint(mask: int, pos: Vec3, vel: Vec3, acc: Vec3, yaw: float) -> Setpoin
     )
 
 
-def _apply_setpoint(link: VehicleLink, sp: Setpoint, t: float) -> None:
+def _apply_setpoint(link: LinkContext, sp: Setpoint, t: float) -> None:
     if link.vehicle.on_setpoint(sp, t):
         link.stats.setpoints_accepted += 1
     else:
         link.stats.setpoints_rejected += 1
 
 
-def on_set_position_target_local_ned(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel,
+def on_set_position_target_local_ned(link: LinkContext, msg: ml.MAVLink_message, ch: Channel,
                                      t: float) -> None:
     if msg.coordinate_frame != ml.MAV_FRAME_LOCAL_NED:
         link.stats.setpoints_rejected += 1
@@ -157,7 +154,7 @@ def on_set_position_target_local_ned(link: VehicleLink, msg: ml.MAVLink_message,
     _apply_setpoint(link, sp, t)
 
 
-def on_set_position_target_global_int(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel,
+def on_set_position_target_global_int(link: LinkContext, msg: ml.MAVLink_message, ch: Channel,
                                       t: float) -> None:
     home = link.home
     if msg.coordinate_frame in (ml.MAV_FRAME_GLOBAL, ml.MAV_FRAME_GLOBAL_INT):
@@ -186,7 +183,7 @@ def on_set_position_target_global_int(link: VehicleLink, msg: ml.MAVLink_message
     _apply_setpoint(link, sp, t)
 
 
-def announce_home(link: VehicleLink) -> None:
+def announce_home(link: LinkContext) -> None:
     """After each home change (DO_SET_HOME): HOME_POSITION and GPS_GLOBAL_ORIGIN to every
     channel, as ArduPilot's ``AP_AHRS::set_home`` sends MSG_HOME and MSG_ORIGIN to all links.
     Called by the link after every physics step (an attribute test when nothing changed)."""

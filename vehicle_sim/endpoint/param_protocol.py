@@ -25,14 +25,11 @@ from __future__ import annotations
 import logging
 from collections import OrderedDict
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 from protocol.link.peers import Addr, Channel
 from protocol.mavlink import mavlink2 as ml
+from vehicle_sim.endpoint.context import LinkContext
 from vehicle_sim.model.params import ParamError, ParamStore
-
-if TYPE_CHECKING:
-    from vehicle_sim.endpoint.link import VehicleLink
 
 __all__ = ["MAX_PENDING_LISTS", "ParamListQueue", "on_param_request_list", "on_param_request_read",
            "on_param_set", "param_value", "pump"]
@@ -108,11 +105,11 @@ class ParamListQueue:
         return out
 
 
-def on_param_request_list(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_param_request_list(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     link.param_queue.request(ch.addr, link.vehicle.params.count)
 
 
-def on_param_request_read(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_param_request_read(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     params = link.vehicle.params
     try:
         name = params.name_at(msg.param_index) if msg.param_index >= 0 else param_id(msg.param_id)
@@ -122,7 +119,7 @@ def on_param_request_read(link: VehicleLink, msg: ml.MAVLink_message, ch: Channe
                   msg.param_index)
 
 
-def on_param_set(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
+def on_param_set(link: LinkContext, msg: ml.MAVLink_message, ch: Channel, t: float) -> None:
     name = param_id(msg.param_id)
     params = link.vehicle.params
     if name not in params:
@@ -136,7 +133,7 @@ def on_param_set(link: VehicleLink, msg: ml.MAVLink_message, ch: Channel, t: flo
     link.broadcast(param_value(params, name))
 
 
-def pump(link: VehicleLink) -> None:
+def pump(link: LinkContext) -> None:
     """Send the next ``param_burst`` values of pending lists (one physics step's share): known
     requesters first, then the others that are not limited; the list of a requester that is no longer
     a channel is dropped."""
