@@ -68,9 +68,9 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     import numpy as np
 
     from gcs.control import model
-    from gcs.control.design_cache import default_design
-    from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
-    from gcs.control.paper_lmi import diagnose_paper_lmi
+    from gcs.control.design.design_cache import default_design
+    from gcs.control.design.gain_bound import DEFAULT_GAIN_BOUND, GainBound
+    from gcs.control.design.paper_lmi import diagnose_paper_lmi
 
     lo, hi = args.lambda_lo, args.lambda_hi
     if not (0 < lo < hi):

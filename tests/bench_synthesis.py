@@ -8,8 +8,8 @@ from __future__ import annotations
 import statistics
 import time
 
-from gcs.control.frftc_lmi import synthesize_frftc
-from gcs.control.luenberger import observer_gain
+from gcs.control.design.frftc_lmi import synthesize_frftc
+from gcs.control.design.luenberger import observer_gain
 from gcs.control.model import paper_plant
 
 

@@ -10,18 +10,18 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from gcs.control import frftc_lmi
-from gcs.control.design_cache import (
+from gcs.control.design import frftc_lmi
+from gcs.control.design.design_cache import (
     DesignCache,
     cached_flqr_design,
     cached_frftc_design,
     cached_observer_design,
     default_design,
 )
-from gcs.control.designs import DesignError
-from gcs.control.gain_bound import GainBound
+from gcs.control.design.designs import DesignError
+from gcs.control.design.gain_bound import GainBound
+from gcs.control.design.regulator import leader_reference
 from gcs.control.model import paper_plant
-from gcs.control.regulator import leader_reference
 from gcs.control.topology import line
 from gcs.offline import simulator as sim
 from gcs.offline.config import Method, ScenarioConfig

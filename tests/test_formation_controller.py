@@ -17,10 +17,10 @@ import pytest
 from gcs.control import ace as ace_mod
 from gcs.control import model
 from gcs.control.checks import DimensionError
-from gcs.control.design_cache import default_design
+from gcs.control.design.design_cache import default_design
+from gcs.control.design.regulator import leader_reference
 from gcs.control.formation import FormationController, circle_through
 from gcs.control.model import Plant
-from gcs.control.regulator import leader_reference
 from gcs.control.setpoint import OutputMap
 from gcs.offline import simulator
 from gcs.offline.config import ScenarioConfig, shipped_scenario

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from gcs.control import model
-from gcs.control.design_cache import default_design
+from gcs.control.design.design_cache import default_design
+from gcs.control.design.regulator import leader_reference
 from gcs.control.formation import FormationController
-from gcs.control.regulator import leader_reference
 from gcs.control.topology import full
 
 DT, OMEGA, RADIUS = 0.02, math.pi / 20, 200.0

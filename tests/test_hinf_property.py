@@ -21,8 +21,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gcs.control import model, topology
-from gcs.control.design_cache import default_design
-from gcs.control.hinf import hinf_norm
+from gcs.control.design.design_cache import default_design
+from gcs.control.design.hinf import hinf_norm
 from gcs.offline import simulator as sim
 from gcs.offline.config import ScenarioConfig
 from protocol.faults import PAPER_INPUT_BOUNDS

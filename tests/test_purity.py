@@ -16,7 +16,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PURE_FILES = sorted(
     [
-        *ROOT.glob("gcs/control/*.py"),
+        *ROOT.glob("gcs/control/**/*.py"),
         *ROOT.glob("gcs/security/*.py"),
         ROOT / "protocol" / "faults.py",
         ROOT / "protocol" / "sim_params.py",

@@ -12,17 +12,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.control.checks import DimensionError
-from gcs.control.design_cache import default_design
-from gcs.control.designs import FrftcDesign
-from gcs.control.flqr import synthesize_flqr
-from gcs.control.frftc_lmi import synthesize_frftc
-from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
-from gcs.control.hinf import hinf_norm
-from gcs.control.luenberger import observer_gain
+from gcs.control.design.design_cache import default_design
+from gcs.control.design.designs import FrftcDesign
+from gcs.control.design.flqr import synthesize_flqr
+from gcs.control.design.frftc_lmi import synthesize_frftc
+from gcs.control.design.gain_bound import DEFAULT_GAIN_BOUND, GainBound
+from gcs.control.design.hinf import hinf_norm
+from gcs.control.design.luenberger import observer_gain
+from gcs.control.design.paper_lmi import diagnose_paper_lmi
+from gcs.control.design.regulator import leader_reference, regulator_equations, regulator_for_eigenvalue
 from gcs.control.model import AssumptionError, Plant, exosystem, paper_plant
 from gcs.control.paper import LAMBDA_INTERVAL
-from gcs.control.paper_lmi import diagnose_paper_lmi
-from gcs.control.regulator import leader_reference, regulator_equations, regulator_for_eigenvalue
 from gcs.control.topology import full, line
 from protocol.faults import PAPER_INPUT_BOUNDS as INPUT_BOUNDS
 

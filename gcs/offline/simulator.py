@@ -136,15 +136,15 @@ def formation_vectors(cfg: ScenarioConfig) -> F64:
 
 
 def _observer_gain(poles: tuple[float, ...] | None) -> F64:
-    from gcs.control.design_cache import cached_observer_design
+    from gcs.control.design.design_cache import cached_observer_design
     from gcs.control.model import paper_plant
 
     return cached_observer_design(paper_plant(), poles).L
 
 
 def _frftc_gain(gain_l: F64, interval: tuple[float, float]) -> tuple[F64, dict[str, Any]]:
-    from gcs.control.design_cache import cached_frftc_design
-    from gcs.control.designs import DesignError
+    from gcs.control.design.design_cache import cached_frftc_design
+    from gcs.control.design.designs import DesignError
     from gcs.control.model import paper_plant
 
     design = cached_frftc_design(paper_plant(), gain_l, interval)
@@ -158,8 +158,8 @@ def _frftc_gain(gain_l: F64, interval: tuple[float, float]) -> tuple[F64, dict[s
 
 
 def _flqr_gain(eps_min: float) -> tuple[F64, dict[str, Any]]:
-    from gcs.control.design_cache import cached_flqr_design
-    from gcs.control.designs import DesignError
+    from gcs.control.design.design_cache import cached_flqr_design
+    from gcs.control.design.designs import DesignError
     from gcs.control.model import paper_plant
 
     design = cached_flqr_design(paper_plant(), eps_min)
@@ -220,7 +220,7 @@ class RunSetup:
 
 def prepare_run(cfg: ScenarioConfig, method: Method) -> RunSetup:
     from gcs.control import model
-    from gcs.control.regulator import leader_reference
+    from gcs.control.design.regulator import leader_reference
 
     plant = model.paper_plant()
     sched = scenario_schedule(cfg)

@@ -22,10 +22,10 @@ from numpy.typing import NDArray
 
 from gcs.control import model
 from gcs.control.ace import SlidingAce
-from gcs.control.design_cache import default_design
+from gcs.control.design.design_cache import default_design
+from gcs.control.design.regulator import leader_reference
 from gcs.control.formation import FormationController, TickOutput, circle_through
 from gcs.control.law import check_formation
-from gcs.control.regulator import leader_reference
 from gcs.control.topology import Topology
 from gcs.links.liveness import LinkState
 from gcs.links.vehicle_view import VehicleView

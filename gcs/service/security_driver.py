@@ -125,7 +125,7 @@ class SecurityDriver:
         self._resynth = asyncio.create_task(self._resynthesize(a.lam_lo, a.lam_hi))
 
     async def _resynthesize(self, lo: float, hi: float) -> None:
-        from gcs.control.design_cache import cached_frftc_design
+        from gcs.control.design.design_cache import cached_frftc_design
 
         plant = model.paper_plant()
         L = self.loop.ctl.observer_gain

@@ -12,7 +12,7 @@ from typing import Any
 
 import cvxpy as cp
 
-from gcs.control.designs import SolverStats
+from gcs.control.design.designs import SolverStats
 
 __all__ = ["LMI_MARGIN", "SOLVER", "SOLVER_TOL", "solve"]
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from gcs.control.checks import DimensionError, check_matrix, check_square
-from gcs.control.designs import RegulatorSolution
+from gcs.control.design.designs import RegulatorSolution
 from gcs.control.model import Plant, check_plant, exosystem
 
 __all__ = ["leader_reference", "regulator_equations", "regulator_for_eigenvalue"]

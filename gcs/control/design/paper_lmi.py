@@ -16,10 +16,10 @@ import cvxpy as cp
 import numpy as np
 
 from gcs.control.checks import check_matrix
-from gcs.control.designs import PaperLmiDiagnosis
-from gcs.control.frftc_lmi import frftc_lmi
+from gcs.control.design.designs import PaperLmiDiagnosis
+from gcs.control.design.frftc_lmi import frftc_lmi
+from gcs.control.design.solver import LMI_MARGIN, solve
 from gcs.control.model import Plant, check_plant, fault_input_matrix
-from gcs.control.solver import LMI_MARGIN, solve
 
 __all__ = ["diagnose_paper_lmi"]
 

@@ -23,11 +23,11 @@ import numpy as np
 
 from gcs.control import paper
 from gcs.control.checks import check_lambda_interval
-from gcs.control.designs import FlqrDesign, FrftcDesign, ObserverDesign
-from gcs.control.flqr import synthesize_flqr
-from gcs.control.frftc_lmi import synthesize_frftc
-from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
-from gcs.control.luenberger import observer_gain
+from gcs.control.design.designs import FlqrDesign, FrftcDesign, ObserverDesign
+from gcs.control.design.flqr import synthesize_flqr
+from gcs.control.design.frftc_lmi import synthesize_frftc
+from gcs.control.design.gain_bound import DEFAULT_GAIN_BOUND, GainBound
+from gcs.control.design.luenberger import observer_gain
 from gcs.control.model import Plant, check_assumption1, check_plant, paper_plant
 
 __all__ = [

@@ -42,11 +42,11 @@ import numpy as np
 
 from gcs.control import paper
 from gcs.control.checks import check_lambda_interval, check_matrix
-from gcs.control.designs import FrftcDesign, RecheckPoint
-from gcs.control.gain_bound import DEFAULT_GAIN_BOUND, GainBound
-from gcs.control.hinf import hinf_norm
+from gcs.control.design.designs import FrftcDesign, RecheckPoint
+from gcs.control.design.gain_bound import DEFAULT_GAIN_BOUND, GainBound
+from gcs.control.design.hinf import hinf_norm
+from gcs.control.design.solver import LMI_MARGIN, solve
 from gcs.control.model import Plant, check_plant, fault_input_matrix
-from gcs.control.solver import LMI_MARGIN, solve
 
 __all__ = ["frftc_lmi", "frftc_lmi_matrix", "synthesize_frftc"]
 

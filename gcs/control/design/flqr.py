@@ -10,7 +10,7 @@ import math
 import numpy as np
 import scipy.linalg as sla
 
-from gcs.control.designs import FlqrDesign
+from gcs.control.design.designs import FlqrDesign
 from gcs.control.model import Plant, check_plant
 
 __all__ = ["synthesize_flqr"]

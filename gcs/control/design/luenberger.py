@@ -11,7 +11,7 @@ import numpy as np
 from scipy.signal import place_poles
 
 from gcs.control.checks import DimensionError
-from gcs.control.designs import ObserverDesign
+from gcs.control.design.designs import ObserverDesign
 from gcs.control.model import AssumptionError, Plant, check_plant, undetectable_modes
 
 __all__ = ["DEFAULT_OBSERVER_POLES", "observer_gain"]

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from gcs.control.checks import read_only
-from gcs.control.gain_bound import GainBound
-from gcs.control.hinf import HINF_RTOL
+from gcs.control.design.gain_bound import GainBound
+from gcs.control.design.hinf import HINF_RTOL
 
 __all__ = [
     "DesignError",
