@@ -187,7 +187,7 @@ def _cmd_table3(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from gcs.offline import table3
     from gcs.offline.checks import UnstableGainError, run_checked
-    from gcs.offline.config import ScenarioFileError, load_scenario
+    from gcs.scenario.config import ScenarioFileError, load_scenario
 
     try:
         cfg = load_scenario(args.scenario)

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from gcs.cli import main
-from gcs.offline.config import SCENARIO_DIR
+from gcs.scenario.config import SCENARIO_DIR
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -24,7 +24,7 @@ from gcs.control.design.regulator import leader_reference
 from gcs.control.model import paper_plant
 from gcs.control.topology import line
 from gcs.offline import simulator as sim
-from gcs.offline.config import Method, ScenarioConfig
+from gcs.scenario.config import Method, ScenarioConfig
 
 PLANT = paper_plant()
 

@@ -23,7 +23,7 @@ from gcs.control.formation import FormationController, circle_through
 from gcs.control.model import Plant
 from gcs.control.setpoint import OutputMap
 from gcs.offline import simulator
-from gcs.offline.config import ScenarioConfig, shipped_scenario
+from gcs.scenario.config import ScenarioConfig, shipped_scenario
 
 
 def test_output_map_of_model_38_is_two_double_integrators() -> None:

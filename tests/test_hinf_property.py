@@ -24,7 +24,7 @@ from gcs.control import model, topology
 from gcs.control.design.design_cache import default_design
 from gcs.control.design.hinf import hinf_norm
 from gcs.offline import simulator as sim
-from gcs.offline.config import ScenarioConfig
+from gcs.scenario.config import ScenarioConfig
 from protocol.faults import PAPER_INPUT_BOUNDS
 
 SAMPLING_SLACK = 1.02

@@ -19,7 +19,7 @@ from tests.test_formation_controller import _controller, _scenario
 def _fly(gap: tuple[float, float] | None, heading_offset_deg: float = 25.0) -> tuple[float, float, float]:
     """Worst reference-aircraft position gap (m), follower 2's error at 20 s and at 30 s (m)."""
     from gcs.offline import simulator
-    from gcs.offline.config import shipped_scenario
+    from gcs.scenario.config import shipped_scenario
     from vehicle_sim.model.dynamics import PlaneState
     from vehicle_sim.model.vehicle import Setpoint, SimVehicle
 

@@ -21,7 +21,7 @@ from gcs.control.model import (
     linearize,
     paper_plant,
 )
-from gcs.offline.config import ControlConfig, FaultConfig
+from gcs.scenario.config import ControlConfig, FaultConfig
 from protocol import faults
 from protocol.faults import PAPER_INPUT_BOUNDS as INPUT_BOUNDS
 

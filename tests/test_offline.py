@@ -10,7 +10,8 @@ import scipy.linalg as sla
 
 from gcs.control import model, topology
 from gcs.offline import simulator as sim
-from gcs.offline.config import (
+from gcs.offline.table3 import run_table3
+from gcs.scenario.config import (
     FIGURE_SCENARIOS,
     TABLE3_ROWS,
     Method,
@@ -19,7 +20,6 @@ from gcs.offline.config import (
     load_scenario,
     shipped_scenario,
 )
-from gcs.offline.table3 import run_table3
 from protocol.faults import FaultKind
 
 NON_SATURATED = ("2&5", "1&6", "2&6")

@@ -12,9 +12,9 @@ from matplotlib.figure import Figure
 
 from gcs.cli import main as gcs_main
 from gcs.offline import plots
-from gcs.offline.config import FIGURE_SCENARIOS, SCENARIO_DIR, shipped_scenario
 from gcs.offline.simulator import BatchResult, run_scenarios
 from gcs.offline.table3 import run_table3
+from gcs.scenario.config import FIGURE_SCENARIOS, SCENARIO_DIR, shipped_scenario
 
 
 def _find(batches: list[BatchResult], method: str, scenario: str) -> tuple[BatchResult, int]:

@@ -21,7 +21,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.control.observers import zoh
-from gcs.offline.config import ScenarioConfig
 from gcs.offline.simulator import (
     BatchResult,
     Progress,
@@ -30,6 +29,7 @@ from gcs.offline.simulator import (
     prepare_runs,
     simulate_runs,
 )
+from gcs.scenario.config import ScenarioConfig
 
 F64 = NDArray[np.float64]
 

@@ -40,7 +40,7 @@ from gcs.control.schedules import (
     TopologySwitch,
     build_schedule,
 )
-from gcs.offline.config import Method, ScenarioConfig
+from gcs.scenario.config import Method, ScenarioConfig
 from protocol.faults import ActuatorFault, Saturation, apply_actuator
 
 F64 = NDArray[np.float64]

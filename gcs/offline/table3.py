@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from gcs.offline.checks import run_checked
-from gcs.offline.config import FIGURE_SCENARIOS, TABLE3_ROWS, ScenarioConfig, shipped_scenario
 from gcs.offline.paper import paper_row
 from gcs.offline.simulator import BatchResult, Progress
+from gcs.scenario.config import FIGURE_SCENARIOS, TABLE3_ROWS, ScenarioConfig, shipped_scenario
 
 
 def json_safe(obj: Any, digits: int = 12) -> Any:
