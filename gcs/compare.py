@@ -26,8 +26,9 @@ from pathlib import Path
 from typing import Any
 
 from gcs.links.fleet_link import FleetLinkError
-from gcs.offline.simulator import formation_vectors, prepare_run, simulate
+from gcs.offline.simulator import simulate
 from gcs.scenario.config import SCENARIO_DIR, Method, ScenarioConfig, ScenarioFileError, load_scenario
+from gcs.scenario.runs import formation_vectors, prepare_run
 from gcs.service.config import build_serve_config
 from gcs.service.harness import fly_with_fleet
 from gcs.service.runner import LiveService, ServiceError

@@ -64,10 +64,11 @@ def _law_ticks(
 def run() -> dict[str, Any]:
     from gcs.offline import simulator as sim
     from gcs.offline.table3 import run_table3, table3_scenarios
+    from gcs.scenario import runs
 
     run_table3()  # warm-up: imports, synthesis (cached), numpy paths
     table3_s = _median_time(run_table3, 3)
-    setups = [sim.prepare_run(c, m) for c in table3_scenarios() for m in c.methods]
+    setups = [runs.prepare_run(c, m) for c in table3_scenarios() for m in c.methods]
     simulate_s = _median_time(lambda: sim.simulate(setups), 3)
     auto, dense, sparse = _law_ticks()
     return {

@@ -23,7 +23,7 @@ from gcs.control.design.gain_bound import GainBound
 from gcs.control.design.regulator import leader_reference
 from gcs.control.model import paper_plant
 from gcs.control.topology import line
-from gcs.offline import simulator as sim
+from gcs.scenario import runs
 from gcs.scenario.config import Method, ScenarioConfig
 
 PLANT = paper_plant()
@@ -44,7 +44,7 @@ def test_cached_designs_are_read_only_and_shared() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         design.K = np.zeros((2, 4))  # type: ignore[misc]
     # the simulator flies the cached gain itself: it cannot be altered through a run either
-    run = sim.prepare_run(ScenarioConfig.model_validate({"name": "t", "table2": [1]}), Method.FRFTC)
+    run = runs.prepare_run(ScenarioConfig.model_validate({"name": "t", "table2": [1]}), Method.FRFTC)
     assert run.K is design.K and not run.K.flags.writeable
 
 
@@ -140,10 +140,10 @@ def test_failed_designs_are_never_simulated() -> None:
     failed = cached_flqr_design(PLANT, 1e-20)
     assert failed.status.startswith("riccati_failed") and np.isnan(failed.K).all() and not failed.ok
     with pytest.raises(DesignError, match=r"FLQR design failed.*riccati_failed"):
-        sim._flqr_gain(1e-20)
+        runs._flqr_gain(1e-20)
     # An interval the default disk cannot certify: the FRFTC run is refused, naming the interval.
     cfg = ScenarioConfig.model_validate({"name": "t", "control": {"lambda_interval": [0.01, 50.0]}})
     with pytest.raises(DesignError, match=r"FRFTC synthesis failed on lambda in \[0.01, 50\]"):
-        sim.prepare_run(cfg, Method.FRFTC)
-    k, info = sim._flqr_gain(0.12)
+        runs.prepare_run(cfg, Method.FRFTC)
+    k, info = runs._flqr_gain(0.12)
     assert np.all(np.isfinite(k)) and info == {"eps_min": 0.12}

@@ -23,6 +23,7 @@ from gcs.control.formation import FormationController, circle_through
 from gcs.control.model import Plant
 from gcs.control.setpoint import OutputMap
 from gcs.offline import simulator
+from gcs.scenario import runs
 from gcs.scenario.config import ScenarioConfig, shipped_scenario
 
 
@@ -64,10 +65,10 @@ def _controller(cfg: ScenarioConfig, dt: float, mode: str = "reference") -> Form
     plant = model.paper_plant()
     design, obs = default_design()
     ref = leader_reference(plant, cfg.control.omega_rad_s)
-    sched = simulator.scenario_schedule(cfg)
+    sched = runs.scenario_schedule(cfg)
     return FormationController(
         plant, K=design.K, L=obs.L, X=ref.X, U=ref.U, A1=model.exosystem(cfg.control.omega_rad_s),
-        h=simulator.formation_vectors(cfg), H=sched.topology_at(0.0).H(), dt_s=dt,
+        h=runs.formation_vectors(cfg), H=sched.topology_at(0.0).H(), dt_s=dt,
         setpoint_mode=mode,  # type: ignore[arg-type]
     )
 
@@ -82,12 +83,12 @@ def test_with_an_exact_tracker_the_live_loop_is_the_offline_loop() -> None:
     simulator's, tick by tick (same observers, law, graph switch and zero-order hold)."""
     dt = 0.02
     cfg = _scenario(dt)
-    off = simulator.simulate([simulator.prepare_run(cfg, cfg.methods[0])])
+    off = simulator.simulate([runs.prepare_run(cfg, cfg.methods[0])])
     ctl = _controller(cfg, dt)
     om = ctl.out
     x0 = off.x[0, 0]  # (V, 4) initial states
     ctl.start(om.position(x0), om.velocity(x0), off.ref[0, 0])
-    sched = simulator.scenario_schedule(cfg)
+    sched = runs.scenario_schedule(cfg)
     steps = off.t.shape[0] - 1
     errs = np.empty((steps, x0.shape[0], 2))
     pos = om.position(x0)
@@ -113,9 +114,9 @@ def test_live_loop_with_the_vehicle_model_matches_offline_ace(mode: str, rel: fl
 
     dt = 0.02
     cfg = shipped_scenario("live_transient")
-    off_row = simulator.simulate([simulator.prepare_run(cfg, cfg.methods[0])]).row(0)
+    off_row = simulator.simulate([runs.prepare_run(cfg, cfg.methods[0])]).row(0)
     ctl = _controller(cfg, dt, mode)
-    h = simulator.formation_vectors(cfg)
+    h = runs.formation_vectors(cfg)
     e0 = np.asarray(cfg.formation.initial_error[:2])
     R, V0 = cfg.control.radius_m, 10.0 * math.pi
     planes = []
@@ -132,7 +133,7 @@ def test_live_loop_with_the_vehicle_model_matches_offline_ace(mode: str, rel: fl
 
     pos, vel = measure()
     ctl.start(pos, vel, np.array([R, 0.0]))
-    sched = simulator.scenario_schedule(cfg)
+    sched = runs.scenario_schedule(cfg)
     steps = round(cfg.sim.duration_s / dt)
     t = np.arange(steps) * dt
     errs = np.empty((steps, len(planes), 2))

@@ -18,7 +18,7 @@ from tests.test_formation_controller import _controller, _scenario
 
 def _fly(gap: tuple[float, float] | None, heading_offset_deg: float = 25.0) -> tuple[float, float, float]:
     """Worst reference-aircraft position gap (m), follower 2's error at 20 s and at 30 s (m)."""
-    from gcs.offline import simulator
+    from gcs.scenario import runs
     from gcs.scenario.config import shipped_scenario
     from vehicle_sim.model.dynamics import PlaneState
     from vehicle_sim.model.vehicle import Setpoint, SimVehicle
@@ -28,7 +28,7 @@ def _fly(gap: tuple[float, float] | None, heading_offset_deg: float = 25.0) -> t
     cfg = cfg.model_copy(update={"table2": []})  # no topology switch: the full graph throughout
     ctl = _controller(cfg, dt)
     ctl.max_gap = gap
-    h = simulator.formation_vectors(cfg)
+    h = runs.formation_vectors(cfg)
     planes = []
     for i in range(h.shape[0] + 1):
         p = np.array([200.0, 0.0]) + (h[i - 1, :2] if i else 0.0)

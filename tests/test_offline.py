@@ -11,6 +11,7 @@ import scipy.linalg as sla
 from gcs.control import model, topology
 from gcs.offline import simulator as sim
 from gcs.offline.table3 import run_table3
+from gcs.scenario import runs
 from gcs.scenario.config import (
     FIGURE_SCENARIOS,
     TABLE3_ROWS,
@@ -202,26 +203,26 @@ def test_observer_input_option_changes_result() -> None:
 def test_explicit_gains_override_synthesis() -> None:
     k = [[-1.0, 0.0, -5.0, 0.0], [0.0, -0.3, 0.0, -2.0]]
     cfg = _cfg(table2=[], methods=["FLQR"], control={"K": k})
-    run = sim.prepare_run(cfg, Method.FLQR)
+    run = runs.prepare_run(cfg, Method.FLQR)
     assert np.allclose(run.K, k) and run.info["K_source"] == "config"
 
 
 def test_scenario_schedule_mapping() -> None:
-    s = sim.scenario_schedule(_cfg(table2=[2, 5]))
+    s = runs.scenario_schedule(_cfg(table2=[2, 5]))
     assert s.topology_at(0.0).name == "full" and s.topology_at(10.0).name == "line"
     assert s.fault_of(1).kind == FaultKind.SINCOS and s.fault_of(1).start_s == 20.0
     assert s.fault_of(2).kind == FaultKind.NONE and s.fault_of(0).kind == FaultKind.NONE
-    s = sim.scenario_schedule(_cfg(table2=[1, 3, 6], faults={"leader_faulted": True}))
+    s = runs.scenario_schedule(_cfg(table2=[1, 3, 6], faults={"leader_faulted": True}))
     assert s.topology_at(0.0).name == "line" and s.topology_at(10.0).name == "full"
     assert {e.vehicle for e in s.saturations} == {0, 1} and s.fault_of(0).kind == FaultKind.CONSTANT
-    s = sim.scenario_schedule(_cfg(table2=[4, 7], faults={"faulted_followers": [4], "cut_follower": 3}))
+    s = runs.scenario_schedule(_cfg(table2=[4, 7], faults={"faulted_followers": [4], "cut_follower": 3}))
     assert s.fault_of(4).kind == FaultKind.FAILURE
     assert s.topology_at(30.0).isolated == frozenset({3, 4})
 
 
 def test_batches_must_share_dt() -> None:
-    a = sim.prepare_run(_cfg(table2=[1], methods=["FRFTC"]), Method.FRFTC)
-    b = sim.prepare_run(_cfg(table2=[1], methods=["FRFTC"], sim={"dt_s": 0.02}), Method.FRFTC)
+    a = runs.prepare_run(_cfg(table2=[1], methods=["FRFTC"]), Method.FRFTC)
+    b = runs.prepare_run(_cfg(table2=[1], methods=["FRFTC"], sim={"dt_s": 0.02}), Method.FRFTC)
     with pytest.raises(ValueError, match="share"):
         sim.simulate([a, b])
     assert len(sim.run_scenarios([a.scenario, b.scenario])) == 2

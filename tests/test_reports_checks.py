@@ -8,8 +8,9 @@ import pytest
 
 from gcs.control import model
 from gcs.offline import checks
-from gcs.offline.simulator import prepare_run, prepare_runs, simulate_runs
+from gcs.offline.simulator import simulate_runs
 from gcs.scenario.config import FIGURE_SCENARIOS, TABLE3_ROWS, ScenarioConfig, shipped_scenario
+from gcs.scenario.runs import prepare_run, prepare_runs
 
 
 def _explicit(k: list[list[float]], table2: list[int]) -> checks.StabilityReport:

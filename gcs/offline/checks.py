@@ -21,15 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.control.observers import zoh
-from gcs.offline.simulator import (
-    BatchResult,
-    Progress,
-    RunSetup,
-    active_eigenvalues,
-    prepare_runs,
-    simulate_runs,
-)
+from gcs.offline.simulator import BatchResult, Progress, simulate_runs
 from gcs.scenario.config import ScenarioConfig
+from gcs.scenario.runs import RunSetup, active_eigenvalues, prepare_runs
 
 F64 = NDArray[np.float64]
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 from gcs.control.schedules import Schedule
 from gcs.control.topology import Topology
-from gcs.offline.simulator import scenario_schedule
 from gcs.scenario.config import ScenarioConfig
+from gcs.scenario.runs import scenario_schedule
 from protocol import ardupilot
 from protocol.faults import ActuatorFault, Saturation
 
