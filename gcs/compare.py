@@ -28,11 +28,11 @@ from typing import Any
 from gcs.links.fleet_link import FleetLinkError
 from gcs.offline.simulator import simulate
 from gcs.scenario.config import SCENARIO_DIR, Method, ScenarioConfig, ScenarioFileError, load_scenario
+from gcs.scenario.plan import ScenarioPlan
 from gcs.scenario.runs import formation_vectors, prepare_run
 from gcs.service.config import build_serve_config
 from gcs.service.harness import fly_with_fleet
 from gcs.service.runner import LiveService, ServiceError
-from gcs.service.scenario import ScenarioPlan
 
 __all__ = ["fleet_file_for", "fleet_stats", "resolve_scenario", "run_compare"]
 

@@ -36,11 +36,11 @@ import numpy as np
 
 from gcs.control import topology as topo
 from gcs.links.fleet_link import FleetLink, FleetLinkError
+from gcs.scenario.plan import InjectFault, InjectSaturation, ScenarioPlan, SetParam, SetTopology
 from gcs.service.config import ServeConfig
 from gcs.service.formation_loop import FormationLoop, TickSnapshot
 from gcs.service.recorder import RunRecorder
 from gcs.service.requests import MessageWaiter, RequestError, arm, set_message_interval, set_mode, set_param
-from gcs.service.scenario import InjectFault, InjectSaturation, ScenarioPlan, SetParam, SetTopology
 from gcs.service.security_driver import SecurityDriver
 
 if TYPE_CHECKING:
