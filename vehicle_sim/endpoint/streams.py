@@ -26,14 +26,16 @@ import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from protocol import ardupilot
 from protocol import mavlink as mav
 from protocol.link.encoder import Encoder
 from protocol.mavlink import mavlink2 as ml
-from vehicle_sim.config import TelemetryRates
 from vehicle_sim.model.vehicle import Telemetry
+
+if TYPE_CHECKING:
+    from pydantic import BaseModel
 
 __all__ = [
     "CAPABILITIES",
@@ -343,8 +345,9 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
 }
 
 
-def default_rates_hz(rates: TelemetryRates) -> dict[int, float]:
-    """Default rate (Hz, 0 = off) per stream from the ``[telemetry]`` table."""
+def default_rates_hz(rates: BaseModel) -> dict[int, float]:
+    """Default rate (Hz, 0 = off) per stream from the ``[telemetry]`` table (the fleet config's
+    ``TelemetryRates``, read by field name: the endpoint does not import the shell's config)."""
     return {s.msgid: float(getattr(rates, s.rate_field)) if s.rate_field else 0.0 for s in STREAMS}
 
 
