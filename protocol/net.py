@@ -12,13 +12,20 @@ __all__ = ["is_loopback_host", "parse_host_port"]
 
 
 def is_loopback_host(host: str) -> bool:
-    """True for ``localhost`` and for addresses in 127.0.0.0/8 or ::1."""
-    if host == "localhost":
+    """True for ``localhost`` in any case (host names are case-insensitive, RFC 4343) and for an
+    address in 127.0.0.0/8 or ``::1``, the IPv6 one also bracketed as in a URL or a Zenoh endpoint
+    (``[::1]``). Names are not resolved: anything else, malformed brackets included, is remote."""
+    h = host.lower()
+    bracketed = h.startswith("[") and h.endswith("]")
+    if bracketed:
+        h = h[1:-1]
+    if h == "localhost" and not bracketed:
         return True
     try:
-        return ipaddress.ip_address(host).is_loopback
+        addr = ipaddress.ip_address(h)
     except ValueError:
         return False
+    return addr.is_loopback and (addr.version == 6 or not bracketed)
 
 
 def parse_host_port(text: str, allow_port_zero: bool = False) -> tuple[str, int]:

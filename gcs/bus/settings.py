@@ -19,10 +19,11 @@ Router loss, as measured with eclipse-zenoh 1.10 (see the README "Zenoh" section
 
 from __future__ import annotations
 
-import ipaddress
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
+
+from protocol.net import is_loopback_host
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
@@ -52,17 +53,6 @@ class Endpoint:
     @property
     def loopback(self) -> bool:
         return self.protocol in LOCAL_PROTOCOLS or is_loopback_host(self.host)
-
-
-def is_loopback_host(host: str) -> bool:
-    """127.0.0.0/8, ::1 and ``localhost``; names are not resolved (anything else is remote)."""
-    h = host.strip("[]").lower()
-    if h == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(h).is_loopback
-    except ValueError:
-        return False
 
 
 def parse_endpoint(text: str) -> Endpoint:
