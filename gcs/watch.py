@@ -184,7 +184,7 @@ def run_watch(*, formation_id: str, connect: str, duration_s: float | None = Non
     import zenoh
 
     from gcs.bus.settings import SessionSettings
-    from gcs.bus.zutil import zenoh_config
+    from gcs.bus.zutil import first_line, zenoh_config
 
     out = out or sys.stdout
     tty = out.isatty() if tty is None else tty
@@ -210,8 +210,8 @@ def run_watch(*, formation_id: str, connect: str, duration_s: float | None = Non
                     session = zenoh.open(zenoh_config(settings.entries()))
                 except zenoh.ZError as exc:
                     if not warned:
-                        first = str(exc).splitlines()[0].split(" at /", 1)[0] if str(exc) else "ZError"
-                        print(f"gcs watch: waiting for {connect} ({first})", file=sys.stderr, flush=True)
+                        print(f"gcs watch: waiting for {connect} ({first_line(exc)})", file=sys.stderr,
+                              flush=True)
                         warned = True
                     stop.wait(0.5)
             if session is None:

@@ -54,6 +54,7 @@ def test_router_errors_exit_1_or_2_with_a_message() -> None:
     assert out.returncode == 1
     assert out.stderr.startswith("gcs router: error: cannot listen on tcp/127.0.0.1:")
     assert "Address already in use" in out.stderr and "Traceback" not in out.stderr
+    assert " at /" not in out.stderr  # zenoh's Rust source locations cut off (gcs.bus.zutil.first_line)
     out = run_cli("router", "--listen", "tcp/0.0.0.0:7447")
     assert out.returncode == 2 and "not a loopback address" in out.stderr
 

@@ -13,7 +13,7 @@ from contextlib import contextmanager
 import zenoh
 
 from gcs.bus.settings import DEFAULT_ENDPOINT, SessionSettings
-from gcs.bus.zutil import zenoh_config
+from gcs.bus.zutil import first_line, zenoh_config
 from protocol import keys
 from protocol.messages import Command, CommandReply, ConfigMsg, PayloadError
 
@@ -39,7 +39,7 @@ def client_session(connect: str = DEFAULT_ENDPOINT, *, allow_remote: bool = Fals
             session = zenoh.open(zenoh_config(settings.entries()))
             break
         except zenoh.ZError as exc:
-            last = str(exc).splitlines()[0].split(" at /", 1)[0] if str(exc) else "ZError"
+            last = first_line(exc)
         if time.monotonic() + 0.2 > deadline:
             raise NoAnswer(f"no ground station answered on {connect} within {timeout_s:g} s "
                            f"(cannot connect: {last})")

@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 import zenoh
 
 from gcs.bus.settings import BusConfigError, check_endpoints, router_entries
-from gcs.bus.zutil import zenoh_config
+from gcs.bus.zutil import first_line, zenoh_config
 
 
 class RouterError(RuntimeError):
@@ -31,8 +31,7 @@ def run_router(listen: Sequence[str], stop: threading.Event, *, connect: Sequenc
     try:
         session = zenoh.open(zenoh_config(entries))
     except zenoh.ZError as exc:
-        first = str(exc).splitlines()[0].split(" at /", 1)[0] if str(exc) else "ZError"
-        raise RouterError(f"cannot listen on {', '.join(listen)}: {first}") from None
+        raise RouterError(f"cannot listen on {', '.join(listen)}: {first_line(exc)}") from None
     try:
         if on_ready is not None:
             on_ready(str(session.zid()))
