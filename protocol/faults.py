@@ -1,7 +1,7 @@
 """Actuator fault models of the paper's Tables 1 and 2, shared by every side.
 
 One definition serves the offline simulator (``gcs/offline``), the simulated vehicles' actuators
-(``vehicle_sim/faults``) and drills. Pure numpy, no I/O.
+(``vehicle_sim/model/faults``) and drills. Pure numpy, no I/O.
 
 The actuator vector is the paper's ``u = [P, beta_B]``: thrust P in newtons and sideslip
 beta_B in radians. A multiplicative fault (eq. 7) scales the command by ``1 - mu`` with

@@ -3,7 +3,7 @@
 A ground station injects a fault over MAVLink by setting these parameters in order (the last one,
 ``SIM_FLT_TYPE``, switches the profile on), as one sets ArduPilot's ``SIM_*`` parameters from MAVProxy.
 The vehicles read them back into the same :class:`protocol.faults.ActuatorFault`
-(``vehicle_sim.faults.FaultConfig.from_params``); a test checks the round trip.
+(``vehicle_sim.model.faults.FaultConfig.from_params``); a test checks the round trip.
 
 * ``SIM_FLT_START = 0`` means "from when the parameters are set": the fault starts when it is injected.
 * ``SIM_FLT_T0`` is the vehicle time of the sin^2/cos^2 profile's ``t = 0`` (0 = the vehicle's boot): a

@@ -1,6 +1,6 @@
 """Shared pieces of the attack tests and benchmark (loopback only, bounded in count and time).
 
-* :class:`Wire` -- a socketless :class:`vehicle_sim.link.VehicleLink` with GCS codecs on the other end
+* :class:`Wire` -- a socketless :class:`~vehicle_sim.endpoint.link.VehicleLink` with GCS codecs at the far end
   of its injected ``send()``: frames in at a given fleet time, what it sent recorded per address;
 * :func:`flood_from_new_ports` -- one datagram from each of ``count`` fresh ephemeral 127.0.0.1 ports;
 * :class:`HeartbeatPump` -- a legitimate GCS's 1 Hz HEARTBEAT from a :class:`tests.conftest.MavClient`.

@@ -2,7 +2,7 @@
 
 * ``vehicle_step_us``: one vehicle's 100 Hz tick (physics step plus its telemetry: default streams,
   50 Hz position/attitude/HUD, 1 Hz heartbeat/status, encoded once and handed to a null sender),
-  measured in-process on :class:`vehicle_sim.link.VehicleLink`: the mean thread CPU time (not wall
+  measured in-process on :class:`vehicle_sim.endpoint.link.VehicleLink`: the mean thread CPU time (not wall
   time: on a shared machine, wall time also counts the neighbours' time slices) over 3000 ticks, in
   ``STEP_TRIALS`` trials; the figure is their median, with ``_min``/``_max``. The split:
   ``vehicle_step_physics_us`` (``SimVehicle.step``: autopilot, faults, RK4) and

@@ -1,4 +1,4 @@
-"""vehicle_sim.autopilot: guidance in GUIDED/LOITER/RTL/MANUAL, fake time, 100 Hz stepping."""
+"""vehicle_sim.model.autopilot: guidance in GUIDED/LOITER/RTL/MANUAL, fake time, 100 Hz stepping."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""vehicle_sim.dynamics: eq. (2) point-mass model, RK4, linearization vs. eq. (3) / (38)."""
+"""vehicle_sim.model.dynamics: eq. (2) point-mass model, RK4, linearization vs. eq. (3) / (38)."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ vehicle model.
 A follower 120 m behind its slot with a 90 deg heading error (a vehicle that rejoins after a link
 loss) cannot follow the law's linear response: airspeed and bank are bounded. Without the bound the
 reference model winds up and the vehicle ends in a limit cycle of about +-100 m; with it the vehicle
-settles. The vehicles are the simulator's own (vehicle_sim.vehicle.SimVehicle, GUIDED tracker, 100 Hz
+settles. The vehicles are the simulator's own (vehicle_sim.model.vehicle.SimVehicle, GUIDED tracker, 100 Hz
 physics) fed the controller's setpoints at 50 Hz in this process.
 """
 

@@ -32,7 +32,7 @@ pytestmark = pytest.mark.slow
 
 LOITER = int(PlaneMode.LOITER)
 GUIDED = int(PlaneMode.GUIDED)
-GUID_TIMEOUT_S = 3.0  # the vehicles' default (vehicle_sim/params.py)
+GUID_TIMEOUT_S = 3.0  # the vehicles' default (vehicle_sim/model/params.py)
 
 
 def _wait_for(pred: Callable[[], bool], timeout: float, what: str) -> None:

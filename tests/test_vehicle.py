@@ -1,4 +1,4 @@
-"""vehicle_sim.vehicle: facade, failsafes (timing at 100 Hz), modes, params, formation start."""
+"""vehicle_sim.model.vehicle: facade, failsafes (timing at 100 Hz), modes, params, formation start."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""vehicle_sim.faults and the SIM_* parameters acting on a SimVehicle (Tables 1/2 of the paper)."""
+"""vehicle_sim.model.faults and the SIM_* parameters acting on a SimVehicle (Tables 1/2 of the paper)."""
 
 from __future__ import annotations
 

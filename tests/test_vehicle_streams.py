@@ -1,4 +1,4 @@
-"""vehicle_sim.streams: one registry entry per stream; the fast frame and the slow builder agree."""
+"""vehicle_sim.endpoint.streams: one registry entry per stream; the fast frame and the slow builder agree."""
 
 from __future__ import annotations
 

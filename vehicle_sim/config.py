@@ -80,7 +80,7 @@ class HomeConfig(BaseModel):
 
 class FormationConfig(BaseModel):
     """Start-up preset: the paper's line formation behind the leader at the operating point
-    (:func:`vehicle_sim.vehicle.line_formation`: follower i at h_i = (spacing i, spacing i) north/east
+    (:func:`vehicle_sim.model.vehicle.line_formation`: follower i at h_i = (spacing i, spacing i) north/east
     of the leader, every vehicle at 10*pi m/s on ``heading_deg``; 225 = away from the followers)."""
 
     model_config = _Strict

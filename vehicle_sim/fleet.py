@@ -7,7 +7,7 @@ late steps counted, never ``sleep(dt)`` drift) and one receive task per vehicle 
 :class:`asyncio.TaskGroup` with bounded queues, routes messages between its vehicles (below),
 applies the fleet file's scheduled faults (:class:`vehicle_sim.fault_schedule.FaultSchedule`),
 serves the optional loopback control port (:mod:`vehicle_sim.control_port`) and closes every socket
-in ``finally``. Each vehicle's MAVLink behaviour is its :class:`vehicle_sim.link.VehicleLink`.
+in ``finally``. Each vehicle's MAVLink behaviour is its :class:`vehicle_sim.endpoint.link.VehicleLink`.
 
 Hardening (issue 10): all vehicles share one signing :class:`protocol.link.signing.ReplayRecord`
 (a frame accepted by one vehicle is a replay for the others, as ArduPilot shares one signing-streams

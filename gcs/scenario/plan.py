@@ -1,6 +1,6 @@
 """A scenario file flown live: its events as timed actions of the service (pure).
 
-The offline schedule of a scenario (:func:`gcs.offline.simulator.scenario_schedule`) becomes:
+The offline schedule of a scenario (:func:`gcs.scenario.runs.scenario_schedule`) becomes:
 
 * graph events (Table 2 scenarios 5-7, a Fig. 14 cut): the topology of the moment, applied by the
   service between ticks at the event time (the same :meth:`Schedule.topology_at` the offline run uses);

@@ -20,7 +20,7 @@ else is answered MAV_RESULT_FAILED and the error is counted (``handler_errors``)
 | DO_CHANGE_SPEED | param2 m/s within AIRSPEED_MIN..MAX (< 0: no change, accepted) |
 | DO_SET_HOME | param1 1: here; 0: param5/6 lat/lon, param7 alt; HOME_POSITION to every channel |
 | GET_HOME_POSITION | ACCEPTED, then HOME_POSITION and GPS_GLOBAL_ORIGIN (as ArduPilot) |
-| SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL | per channel; producible streams only (vehicle_sim.streams) |
+| SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL | per channel; producible streams only (endpoint.streams) |
 | REQUEST_MESSAGE | one message of a producible stream now (FAILED when it has nothing to send) |
 | REQUEST_AUTOPILOT_CAPABILITIES | AUTOPILOT_VERSION |
 """

@@ -1,12 +1,12 @@
 """The inbound message table of a simulated vehicle: message type -> handler.
 
 :data:`HANDLERS` maps a pymavlink message type name to ``handler(link, msg, channel, t)``;
-:class:`vehicle_sim.link.VehicleLink` dispatches every accepted message addressed to the vehicle
+:class:`vehicle_sim.endpoint.link.VehicleLink` dispatches every accepted message addressed to the vehicle
 through it (a handler's exception is logged and survived there). Types in :data:`IGNORED_TYPES`
 are received and deliberately dropped; any other type is counted ``rx_unhandled`` and logged once.
 
-Behaviour of the handlers defined here (parameters: :mod:`vehicle_sim.param_protocol`; commands:
-:mod:`vehicle_sim.commands`):
+Behaviour of the handlers defined here (parameters: :mod:`vehicle_sim.endpoint.param_protocol`; commands:
+:mod:`vehicle_sim.endpoint.commands`):
 
 * HEARTBEAT from another system: feeds the GCS failsafe (only MAV_GCS_SYSID counts, see the vehicle);
 * SET_MODE: custom mode -> ArduPlane mode, acknowledged with a COMMAND_ACK whose command is the
@@ -17,7 +17,7 @@ Behaviour of the handlers defined here (parameters: :mod:`vehicle_sim.param_prot
   reports what is flown); a used GLOBAL_INT position outside +-90 / +-180 deg refuses the setpoint;
   accepted only in GUIDED (counted ``setpoints_accepted``/``setpoints_rejected``);
 * REQUEST_DATA_STREAM: a group's streams at a rate on the sender's channel
-  (:data:`vehicle_sim.streams.STREAM_GROUPS`);
+  (:data:`vehicle_sim.endpoint.streams.STREAM_GROUPS`);
 * TIMESYNC (tc1 = 0): answered with our time in ns; AUTOPILOT_VERSION_REQUEST: AUTOPILOT_VERSION;
 * MISSION_REQUEST_LIST: an empty mission (no mission storage) so a GCS's download completes;
 * FILE_TRANSFER_PROTOCOL: NAK at once (no MAVLink FTP; MAVProxy then falls back to

@@ -1,7 +1,7 @@
 """One simulated vehicle's MAVLink 2 endpoint *without sockets*: datagrams in, frames out, tick.
 
 :class:`VehicleLink` wires the link layer of :mod:`protocol.link` to a
-:class:`vehicle_sim.vehicle.SimVehicle` (physics, autopilot and faults live there; this module only
+:class:`vehicle_sim.model.vehicle.SimVehicle` (physics, autopilot and faults live there; this module only
 maps messages and schedules I/O):
 
 * in -- :meth:`VehicleLink.handle_datagram` parses one UDP datagram that arrived on the vehicle's
@@ -15,7 +15,7 @@ maps messages and schedules I/O):
   (:class:`protocol.link.signing.SigningPolicy`), admits or refreshes the sender as a peer
   (:class:`protocol.link.peers.PeerTable`: a refused newcomer's message is dropped, counted
   ``rx_peer_refused``) and dispatches through the message table
-  (:data:`vehicle_sim.handlers.HANDLERS`); a handler's exception is logged and survived, an
+  (:data:`vehicle_sim.endpoint.handlers.HANDLERS`); a handler's exception is logged and survived, an
   unhandled message type is logged once. With a key and ``SIGNING_REQUIRE = 1`` an *unsigned*
   HEARTBEAT refreshes its peer but is not dispatched: only signed heartbeats feed the GCS failsafe
   (issue 10 D2; counted ``rx_heartbeat_unsigned``).
@@ -23,13 +23,13 @@ maps messages and schedules I/O):
   ``can_send()`` backpressure once per datagram (counted, never queued). A vehicle answers whoever
   sends to it (replies go to the sender's address) and streams to every configured ``out`` plus
   every peer heard within ``peer_timeout_s``, with rates kept per peer
-  (:class:`vehicle_sim.schedule.StreamSchedule`).
+  (:class:`vehicle_sim.endpoint.schedule.StreamSchedule`).
 * tick -- :meth:`VehicleLink.tick` runs the physics step (vehicle events become STATUSTEXT), the
   telemetry due at this step and the parameter-list pump.
 
 Telemetry cost (the fleet's hot path, see ``tests/bench_vehicle.py``): each due message is encoded
 once per step and the same bytes go to every destination; streams without array fields are packed
-by their :class:`protocol.mavlink.FrameEncoder` (:mod:`vehicle_sim.streams`: byte-identical to
+by their :class:`protocol.mavlink.FrameEncoder` (:mod:`vehicle_sim.endpoint.streams`: byte-identical to
 pymavlink's ``msg.pack``, no message objects); the frames due at one step for one destination share
 one datagram (``coalesce``, on by default, as ArduPilot's UDP links pack frames; receivers parse
 every frame of a datagram, up to :data:`DATAGRAM_MAX` bytes); a vehicle with nothing due at a step
@@ -76,7 +76,7 @@ _HEARTBEAT_ID = ml.MAVLINK_MSG_ID_HEARTBEAT
 class VehicleLink:
     """One vehicle's MAVLink endpoint logic (no sockets): see the module docstring.
 
-    ``stream_rates_hz``: default rate per message id (0 = off; :func:`vehicle_sim.streams.default_rates_hz`);
+    ``stream_rates_hz``: default rate per message id (0 = off; :func:`.streams.default_rates_hz`);
     ``wall_clock``: Unix time (SYSTEM_TIME, signing timestamps); fleet times ``t`` are seconds since
     the fleet started (``time_boot_ms``). ``replay``: the signing replay record (the fleet shares one
     between its vehicles); ``amplification_guard``: which peers get heartbeats only until known

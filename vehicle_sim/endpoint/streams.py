@@ -1,7 +1,7 @@
 """The telemetry-stream registry of the simulated vehicles: every message they can send on a schedule.
 
 Each stream is ONE :class:`Stream` entry: the message class, ONE field function computing the
-constructor-order field tuple from a :class:`vehicle_sim.vehicle.Telemetry` sample (a list of tuples
+constructor-order field tuple from a :class:`vehicle_sim.model.vehicle.Telemetry` sample (a list of tuples
 for streams of several messages, None when there is nothing to send), the ``[telemetry]`` config
 field (:class:`vehicle_sim.config.TelemetryRates`) with its default rate, and -- derived -- its
 MAVLink id, its REQUEST_DATA_STREAM group (:data:`protocol.ardupilot.DATA_STREAM_GROUPS`) and its

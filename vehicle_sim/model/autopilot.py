@@ -1,6 +1,6 @@
 """Autopilot of the simulated plane (pure): modes, guidance to (P, beta), failsafes.
 
-Output is the actuator command BEFORE faults; :mod:`vehicle_sim.faults` acts on it afterwards.
+Output is the actuator command BEFORE faults; :mod:`vehicle_sim.model.faults` acts on it afterwards.
 Time is injected: every method takes the vehicle time ``t_s``.
 
 Modes (ArduPlane numbers, :class:`protocol.mavlink.PlaneMode`)
@@ -37,7 +37,7 @@ estimated from consecutive velocity setpoints (finite difference, first-order fi
 otherwise a 200 m circle would need a 65 m steady position error to supply the centripetal
 acceleration by feedback alone.
 
-Actuator mapping (inverts the model of :mod:`vehicle_sim.dynamics`)::
+Actuator mapping (inverts the model of :mod:`vehicle_sim.model.dynamics`)::
 
     P    = clip(m a_t + X(V, beta), 0, thrust_max_n = 45 N)
     beta = clip(-m V r / (P + Y_beta), +-1 rad)          (psi_V' = -r)

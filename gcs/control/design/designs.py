@@ -2,7 +2,7 @@
 gain and the regulator equations.
 
 Every result is a frozen dataclass whose arrays are read-only copies, so a design handed out by the
-design cache (``gcs.control.design_cache``) can be shared between threads and cannot be altered by a
+design cache (``gcs.control.design.design_cache``) can be shared between threads and cannot be altered by a
 caller (``design.K[0, 0] = 1`` raises ValueError). A failed synthesis is a result too (status, NaN
 matrices), never an exception; :class:`DesignError` is for the caller that tries to use one.
 Pure numpy.

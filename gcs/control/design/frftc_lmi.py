@@ -17,7 +17,7 @@ which is linear in (Y, W, Y_o, g^2) and affine in lam: it holds on all of [lam_l
 holds at both ends (convex combination of the two matrices). ``K = W Y^-1``; the bounded real lemma
 then gives ``||C (sI - A - lam B K)^-1 B_a||_inf < g`` for every such lam (the observer error is not
 driven by the fault, so the composite system has the same norm). Theorem 2 as printed is the same
-matrix with ``Y_o = I`` (``gcs.control.paper_lmi``).
+matrix with ``Y_o = I`` (``gcs.control.design.paper_lmi``).
 
 :func:`frftc_lmi` is the one definition of that matrix: the solver's constraint (cvxpy), the
 numpy re-check of a certificate and the printed Theorem 2 are all built by it.

@@ -1,6 +1,6 @@
 """Theorem 2's LMI (25) exactly as printed: solve it and explain why it fails for model (38).
 
-As printed, (25) is the repaired LMI of ``gcs.control.frftc_lmi`` with the observer block of the
+As printed, (25) is the repaired LMI of ``gcs.control.design.frftc_lmi`` with the observer block of the
 Lyapunov matrix fixed to the identity (``Y_o = I``), so that its (2,2) block is
 ``Xi2 = (A - LC) + (A - LC)^T``; it is built by the same :func:`frftc_lmi`.
 Pure: numpy, cvxpy (and the standard library).
