@@ -175,3 +175,22 @@ def test_leader_input_and_shapes() -> None:
     with pytest.raises(DimensionError, match=r"K: expected shape \(2, 4\), got \(4, 2\)"):
         ConsensusLaw.build(PLANT, np.zeros((4, 2)), U)
     assert consensus_term(np.eye(2), K, np.zeros((2, 4))).shape == (2, 2)
+
+
+def test_stacked_law_and_leader_input_give_each_run_its_own_law() -> None:
+    # the offline simulator flies S runs with a gain each through one stacked law
+    rng = np.random.default_rng(7)
+    k2, u2 = 1.5 * K + 0.1, np.array([[-0.3, 0.01], [0.02, -0.004]])
+    laws = [ConsensusLaw.build(PLANT, K, U), ConsensusLaw.build(PLANT, k2, u2)]
+    both = ConsensusLaw.stack(laws)
+    hs = np.stack([topology.full(3).H(), topology.line(3).H()])
+    xhat, xhat0 = rng.normal(size=(2, 3, 4)), rng.normal(size=(2, 4))
+    h, vhat = rng.normal(size=(2, 3, 4)), rng.normal(size=(2, 3, 2))
+    got = both(hs, xhat, xhat0, h, vhat)
+    x_ref, v = rng.normal(size=(2, 4, 2)), rng.normal(size=(2, 2))
+    lead = leader_input(both.K, x_ref, both.U, xhat0, v)
+    for s, law in enumerate(laws):
+        np.testing.assert_allclose(got[s], law(hs[s], xhat[s], xhat0[s], h[s], vhat[s]), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(lead[s], leader_input(law.K, x_ref[s], law.U, xhat0[s], v[s]), atol=1e-12)
+    with pytest.raises(ValueError, match="no laws"):
+        ConsensusLaw.stack([])

@@ -166,3 +166,30 @@ def test_graph_decay_requires_symmetric() -> None:
         graph_decay(np.array([[1.0, 1.0], [0.0, 1.0]]), 1.0, 0.1)
     with pytest.raises(ValueError, match="c must be > 0"):
         graph_decay(np.eye(2), 0.0, 0.1)
+
+
+def test_stacked_observers_give_each_run_its_own_observer() -> None:
+    # the offline simulator: one Luenberger gain and one graph sequence per run, stacked
+    rng = np.random.default_rng(3)
+    dt = 0.01
+    l2 = scipy.signal.place_poles(
+        np.asarray(PLANT.A).T, np.asarray(PLANT.C).T, [-2.0, -2.5, -3.0, -6.0]
+    ).gain_matrix.T
+    obs = [DiscreteObserver.from_plant(PLANT, L_GAIN, dt), DiscreteObserver.from_plant(PLANT, l2, dt)]
+    xh, u, y = rng.normal(size=(2, 5, 4)), rng.normal(size=(2, 5, 2)), rng.normal(size=(2, 5, 2))
+    got = DiscreteObserver.stack(obs).step(xh, u, y)
+    a1s = [exosystem(np.pi / 20), exosystem(np.pi / 10)]
+    graphs = [topology.full(4).H(), topology.line(4).H(), topology.line(4).H()]
+    gains = [2.0, 2.0, 0.5]  # a gain per run, folded into the table's decays
+    table = DiscreteDistributedObserver.table(
+        np.stack([graph_decay(g, c, dt) for g, c in zip(graphs, gains, strict=True)]),
+        np.stack([scipy.linalg.expm(np.asarray(a) * dt) for a in a1s]), dt)
+    vh, v0 = rng.normal(size=(2, 4, 2)), rng.normal(size=(2, 2))
+    pick = np.array([1, 2])  # run 0 on the line graph with c = 2, run 1 on it with c = 0.5
+    vh_n, v0_n = table.step(vh, v0, pick)
+    for s in range(2):
+        np.testing.assert_allclose(got[s], obs[s].step(xh[s], u[s], y[s]), rtol=0, atol=1e-12)
+        one = DiscreteDistributedObserver.build(a1s[s], graphs[pick[s]], gains[pick[s]], dt)
+        want_vh, want_v0 = one.step(vh[s], v0[s])
+        np.testing.assert_allclose(vh_n[s], want_vh, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v0_n[s], want_v0, rtol=0, atol=1e-12)

@@ -19,6 +19,7 @@ __all__ = [
     "check_square",
     "check_state_space",
     "read_only",
+    "transposed",
 ]
 
 
@@ -86,6 +87,14 @@ def check_lambda_interval(lambda_interval: Any) -> tuple[float, float]:
     if lo > hi:
         raise ValueError(f"lambda_interval: lo ({lo}) must not exceed hi ({hi})")
     return lo, hi
+
+
+def transposed(m: Any) -> np.ndarray:
+    """``m.T`` for a matrix; for a stack of matrices ``(S, r, c)`` (one per run) the stack of their
+    transposes ``(S, c, r)``. A view, laid out in memory as ``m.T`` is: a product takes the same
+    BLAS path (and gives the same bits) as with the matrix transposed one by one."""
+    a = np.asarray(m, dtype=float)
+    return a.T if a.ndim == 2 else np.swapaxes(a, -1, -2)
 
 
 def read_only(a: Any) -> np.ndarray:

@@ -19,10 +19,13 @@ in ``q1``; the compensation that satisfies ``B q1 + A h - hdot = 0`` is the ``Bh
 
 Vectorized: ``xhat[..., N, n]``, ``xhat0[..., n]``, ``h[..., N, n]``, ``vhat[..., N, q]``, ``H``
 either dense ``[..., N, N]`` or a ``scipy.sparse`` matrix (no batch axis) for large sparse graphs.
+A batch of runs with a gain each (the offline simulator) stacks them: :meth:`ConsensusLaw.stack`,
+``K[S, m, n]`` in :func:`leader_input`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,7 +34,7 @@ import scipy.linalg
 import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 
-from gcs.control.checks import check_matrix
+from gcs.control.checks import check_matrix, transposed
 
 F64 = NDArray[np.float64]
 
@@ -96,7 +99,7 @@ def consensus_term(h_graph: Any, k: ArrayLike, phi: ArrayLike) -> F64:
     Computed as ``H (Phi K^T)`` (N x N times N x m: cheaper than ``(H Phi) K^T``). ``h_graph``
     may be a dense array ``[..., N, N]`` or a scipy sparse matrix (then ``Phi`` is ``(N, n)``).
     """
-    pk = np.asarray(phi, dtype=float) @ np.asarray(k, float).T
+    pk = np.asarray(phi, dtype=float) @ transposed(k)
     if scipy.sparse.issparse(h_graph):
         return np.asarray(h_graph @ pk)
     return np.asarray(np.asarray(h_graph) @ pk)
@@ -134,10 +137,21 @@ class ConsensusLaw:
         bhat, _ = input_split(b)
         return ConsensusLaw(k_, u_, a, bhat)
 
+    @staticmethod
+    def stack(laws: Sequence[ConsensusLaw]) -> ConsensusLaw:
+        """One law for a batch of runs of the same plant: ``K[S, m, n]``, ``U[S, m, q]``; applied to
+        ``xhat[S, N, n]`` (run ``s`` with its own gain and feedforward)."""
+        if not laws:
+            raise ValueError("no laws to stack")
+        first = laws[0]
+        if any(not (np.array_equal(w.A, first.A) and np.array_equal(w.Bhat, first.Bhat)) for w in laws):
+            raise ValueError("stacked laws must share the plant (A, Bhat)")
+        return ConsensusLaw(np.stack([w.K for w in laws]), np.stack([w.U for w in laws]), first.A, first.Bhat)
+
     def feedforward(self, h: ArrayLike, vhat: ArrayLike, hdot: ArrayLike | None = None) -> F64:
         """``q = q1 + q2`` per follower: the input an isolated follower still gets."""
         q1 = formation_compensation(self.A, self.Bhat, h, hdot)
-        return np.asarray(q1 + np.asarray(vhat, dtype=float) @ self.U.T)
+        return np.asarray(q1 + np.asarray(vhat, dtype=float) @ transposed(self.U))
 
     def __call__(
         self,
@@ -157,11 +171,16 @@ class ConsensusLaw:
         )
         u = consensus_term(h_graph, self.K, phi)
         q1_ = formation_compensation(self.A, self.Bhat, h, hdot) if q1 is None else np.asarray(q1, float)
-        return np.asarray(u + q1_ + np.asarray(vhat, dtype=float) @ self.U.T)
+        return np.asarray(u + q1_ + np.asarray(vhat, dtype=float) @ transposed(self.U))
 
 
 def leader_input(k: ArrayLike, x_ref: ArrayLike, u_ff: ArrayLike, xhat0: ArrayLike, v: ArrayLike) -> F64:
-    """Leader's tracking law ``u0 = K (xhat0 - X v) + U v`` for ``xhat0[..., n]``, ``v[..., q]``."""
+    """Leader's tracking law ``u0 = K (xhat0 - X v) + U v`` for ``xhat0[..., n]``, ``v[..., q]``;
+    a batch of runs passes ``K[S, m, n]``, ``X[S, n, q]``, ``U[S, m, q]``, ``xhat0[S, n]``, ``v[S, q]``."""
     v_ = np.asarray(v, dtype=float)
+    if np.ndim(k) == 3:
+        err = np.asarray(xhat0, dtype=float) - np.einsum("sij,sj->si", np.asarray(x_ref, float), v_)
+        ff = np.einsum("si,sij->sj", v_, transposed(u_ff))
+        return np.asarray(np.einsum("si,sij->sj", err, transposed(k)) + ff)
     err = np.asarray(xhat0, dtype=float) - v_ @ np.asarray(x_ref, float).T
     return np.asarray(err @ np.asarray(k, float).T + v_ @ np.asarray(u_ff, float).T)

@@ -22,11 +22,15 @@ Two observers run on the ground station, one of each per vehicle:
 Everything is vectorized over leading axes: states are ``(..., N, n)`` arrays (vehicles on the
 second-to-last axis), inputs ``(..., N, m)``, outputs ``(..., N, p)``, graphs ``(..., N, N)``.
 Discrete steps are exact zero-order holds for a given ``dt`` (inputs, and the innovation of the
-Luenberger observer, held over the step), precomputed once.
+Luenberger observer, held over the step), precomputed once. A batch of runs with a gain each (the
+offline simulator) stacks its observers: :meth:`DiscreteObserver.stack`,
+:meth:`DiscreteDistributedObserver.table`.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,7 +38,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from gcs.control.checks import check_matrix, check_square, check_state_space
+from gcs.control.checks import check_matrix, check_square, check_state_space, transposed
 
 F64 = NDArray[np.float64]
 
@@ -123,12 +127,26 @@ class DiscreteObserver:
         """From an object with ``A, B, C, D`` attributes (``gcs.control.model.Plant``)."""
         return DiscreteObserver.from_matrices(plant.A, plant.B, plant.C, gain, dt, plant.D)
 
+    @staticmethod
+    def stack(observers: Sequence[DiscreteObserver]) -> DiscreteObserver:
+        """One observer for a batch of runs of the same plant and ``dt``, a gain each: its matrices
+        are ``(S, ., .)`` stacks and :meth:`step` takes ``xhat[S, N, n]`` (run ``s`` its own gain)."""
+        if not observers:
+            raise ValueError("no observers to stack")
+        first = observers[0]
+        if any(o.dt != first.dt or not (np.array_equal(o.C, first.C) and np.array_equal(o.D, first.D))
+               for o in observers):
+            raise ValueError("stacked observers must share C, D and dt")
+        ad, bd, ld, f, g = (np.stack([getattr(o, name) for o in observers])
+                            for name in ("Ad", "Bd", "Ld", "F", "G"))
+        return DiscreteObserver(ad, bd, ld, first.C, first.D, first.dt, f, g)
+
     def step(self, xhat: ArrayLike, u: ArrayLike, y: ArrayLike) -> F64:
         """One step for ``xhat[..., n]``, input ``u[..., m]`` and measurement ``y[..., p]``."""
         return np.asarray(
-            np.asarray(xhat, float) @ self.F.T
-            + np.asarray(u, float) @ self.G.T
-            + np.asarray(y, float) @ self.Ld.T
+            np.asarray(xhat, float) @ transposed(self.F)
+            + np.asarray(u, float) @ transposed(self.G)
+            + np.asarray(y, float) @ transposed(self.Ld)
         )
 
     def error_matrix(self) -> F64:
@@ -174,8 +192,8 @@ class DiscreteDistributedObserver:
     """
 
     EH: F64  # (..., N, N) = expm(-c H dt)
-    EA: F64  # (q, q) = expm(A1 dt)
-    c: float
+    EA: F64  # (q, q) = expm(A1 dt); (S, q, q) for a table (one exosystem per run)
+    c: float  # NaN for a table (a gain per run, folded into EH)
     dt: float
 
     @staticmethod
@@ -189,11 +207,27 @@ class DiscreteDistributedObserver:
             graph_decay(h, c, dt), scipy.linalg.expm(a1_ * dt), float(c), float(dt)
         )
 
-    def step(self, vhat: ArrayLike, v0: ArrayLike) -> tuple[F64, F64]:
-        """Advance ``vhat[..., N, q]`` and the leader's ``v0[..., q]`` by one step; returns both."""
+    @staticmethod
+    def table(decays: ArrayLike, ea: ArrayLike, dt: float) -> DiscreteDistributedObserver:
+        """For a batch of runs whose graphs switch at times of their own: ``decays[G, N, N]`` the
+        ``expm(-c H dt)`` of every graph any run visits (:func:`graph_decay`, each with its run's
+        gain), ``ea[S, q, q]`` each run's ``expm(A1 dt)``; :meth:`step` picks the graph per run."""
+        return DiscreteDistributedObserver(
+            np.asarray(decays, float), np.asarray(ea, float), math.nan, float(dt)
+        )
+
+    def step(self, vhat: ArrayLike, v0: ArrayLike, graph: Any = None) -> tuple[F64, F64]:
+        """Advance ``vhat[..., N, q]`` and the leader's ``v0[..., q]`` by one step; returns both.
+        For a :meth:`table`: ``vhat[S, N, q]``, ``v0[S, q]`` and ``graph[S]`` the index of each run's
+        graph in the table."""
         v0_ = np.asarray(v0, dtype=float)
-        v0n = v0_ @ self.EA.T
         ev = np.asarray(vhat, dtype=float) - v0_[..., None, :]
-        evn = (self.EH @ ev) @ self.EA.T
+        if graph is None:
+            v0n = v0_ @ self.EA.T
+            evn = (self.EH @ ev) @ self.EA.T
+        else:
+            eat = transposed(self.EA)
+            v0n = v0_ @ eat[0] if eat.shape[0] == 1 else np.einsum("si,sij->sj", v0_, eat)
+            evn = (self.EH[graph] @ ev) @ eat
         return np.asarray(evn + v0n[..., None, :]), np.asarray(v0n)
 

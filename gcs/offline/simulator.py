@@ -29,8 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.control import ace as ace_mod
-from gcs.control.law import formation_compensation
-from gcs.control.observers import DiscreteObserver, graph_decay, zoh
+from gcs.control.law import ConsensusLaw, formation_compensation, leader_input
+from gcs.control.observers import DiscreteDistributedObserver, DiscreteObserver, graph_decay, zoh
 from gcs.scenario.config import ScenarioConfig
 from gcs.scenario.runs import RunSetup, follower_graph, prepare_runs
 from protocol.faults import Saturation, apply_actuator
@@ -107,10 +107,106 @@ def _batch_key(r: RunSetup) -> tuple[Any, ...]:
     return (s.sim.dt_s, s.sim.duration_s, s.formation.n_followers)
 
 
+@dataclass(frozen=True, eq=False)
+class _Batch:
+    """A batch's constants (``S`` runs, ``V = N + 1`` vehicles, ``T`` steps): the shared control
+    objects stacked over the runs, and the schedules evaluated into per-step tables."""
+
+    dt: float
+    steps: int
+    a_d: F64  # plant ZOH (4, 4), (4, 2)
+    b_d: F64
+    c: F64  # plant output matrix (2, 4)
+    law: ConsensusLaw  # K[S, m, n] and the (mid-step) feedforward U[S, m, q] of every run
+    x_ref: F64  # (S, 4, 2) leader reference X
+    observer: DiscreteObserver  # one Luenberger gain per run
+    dobs: DiscreteDistributedObserver  # a table of every graph any run visits
+    h: F64  # (S, N, 4) formation vectors
+    q1: F64  # (S, N, 2) formation compensation
+    graphs: F64  # (G, N, N) H of every graph of the table
+    gidx: NDArray[np.intp]  # (T, S) graph of each run at each step
+    mu: F64  # (T, S, V, 2) fault levels
+    sat_on: NDArray[np.bool_]  # (T, S, V)
+    sat_lo: F64  # (S, 2)
+    sat_hi: F64
+    use_applied: NDArray[np.bool_]  # (S, 1, 1): observers fed the applied / clipped input
+    use_clipped: NDArray[np.bool_]
+
+
+def _batch(runs: Sequence[RunSetup], plant: Any, dt: float, steps: int, n: int) -> _Batch:
+    a, b, c = (np.asarray(m, dtype=float) for m in (plant.A, plant.B, plant.C))
+    ad, bd = zoh(a, b, dt)
+    # feedforward at mid-step (U e^{A1 dt/2} v) or at the sample (U v), folded into the law's U
+    ff = [(np.asarray(scipy_expm(r.A1 * dt / 2)) if r.scenario.sim.feedforward_midpoint else np.eye(2)).T
+          @ r.U.T for r in runs]
+    law = ConsensusLaw.stack([ConsensusLaw.build(plant, r.K, f.T) for r, f in zip(runs, ff, strict=True)])
+    graphs: list[F64] = []
+    decays: list[F64] = []
+    steps_t: F64 = np.arange(steps, dtype=np.float64) * dt
+    gidx = np.zeros((steps, len(runs)), dtype=np.intp)
+    mu = np.zeros((steps, len(runs), n + 1, 2))
+    sat_on = np.zeros(mu.shape[:3], dtype=bool)
+    for s, r in enumerate(runs):
+        sch = r.schedule
+        bps = np.asarray(sch.graph_breakpoints(), dtype=float)
+        base = len(graphs)
+        for ts in [0.0, *bps.tolist()]:
+            hm = follower_graph(sch.topology_at(ts))
+            graphs.append(hm)
+            decays.append(graph_decay(hm, r.scenario.control.do_gain, dt))
+        gidx[:, s] = base + np.searchsorted(bps, steps_t + 1e-9 * dt, side="right")
+        mu[:, s] = sch.mu_series(steps_t)
+        for ev in sch.saturations:
+            sat_on[:, s, ev.vehicle] = (steps_t >= ev.start_s - 1e-9 * dt) & (steps_t < ev.end_s - 1e-9 * dt)
+    observer = DiscreteObserver.stack([DiscreteObserver.from_plant(plant, r.L, dt) for r in runs])
+    ea = np.stack([scipy_expm(r.A1 * dt) for r in runs])
+    dobs = DiscreteDistributedObserver.table(np.stack(decays), ea, dt)
+    return _Batch(
+        dt, steps, ad, bd, c, law, np.stack([r.X for r in runs]), observer, dobs,
+        np.stack([r.h for r in runs]),
+        np.stack([formation_compensation(a, np.linalg.pinv(b), r.h) for r in runs]),
+        np.stack(graphs), gidx, mu, sat_on,
+        np.stack([r.scenario.faults.saturation_lo for r in runs]).astype(float),
+        np.stack([r.scenario.faults.saturation_hi for r in runs]).astype(float),
+        np.array([r.scenario.sim.observer_input == "applied" for r in runs])[:, None, None],
+        np.array([r.scenario.sim.observer_input == "clipped" for r in runs])[:, None, None],
+    )
+
+
+def _initial_state(runs: Sequence[RunSetup], x_ref: F64, n: int) -> tuple[F64, F64, F64, F64]:
+    """``(x, xhat, v, vhat)``: the leader on its reference, followers at their slots plus the
+    scenario's initial errors, the observers off by theirs."""
+    s_n = len(runs)
+    v = np.stack([np.array([r.scenario.control.radius_m, 0.0]) for r in runs])  # (S, 2)
+    x = np.zeros((s_n, n + 1, 4))
+    x[:, 0] = np.einsum("sij,sj->si", x_ref, v)
+    for s, r in enumerate(runs):
+        x[s, 1:] = x[s, 0] + r.h + np.asarray(r.scenario.formation.initial_error)
+    xh = x + np.stack([np.asarray(r.scenario.formation.observer_error) for r in runs])[:, None, :]
+    vh = v[:, None, :] + np.stack([np.asarray(r.scenario.formation.do_error) for r in runs])[:, None, :]
+    return x, xh, v, np.broadcast_to(vh, (s_n, n, 2)).copy()
+
+
+def _actuate(b: _Batch, k: int, ucmd: F64, sat: Saturation | None) -> tuple[F64, F64]:
+    """``(u applied, u the observers see)`` at step ``k``: ``(1 - mu) sat(u)`` on faulted vehicles."""
+    mu_k = b.mu[k]
+    if not b.sat_on[k].any():
+        uapp = apply_actuator(ucmd, mu_k)
+        return uapp, np.where(b.use_applied, uapp, ucmd)
+    lo, hi = b.sat_lo[:, None, :], b.sat_hi[:, None, :]
+    clipped = apply_actuator(ucmd, mu_k, sat) if sat is not None else (1.0 - mu_k) * np.clip(ucmd, lo, hi)
+    uapp = np.where(b.sat_on[k][..., None], clipped, apply_actuator(ucmd, mu_k))
+    # anti-windup view: the command limited to the known range, the unknown fault left out
+    ulim = np.where(b.sat_on[k][..., None], np.clip(ucmd, lo, hi), ucmd)
+    return uapp, np.where(b.use_applied, uapp, np.where(b.use_clipped, ulim, ucmd))
+
+
 @np.errstate(over="ignore", invalid="ignore")  # an unstable gain overflows: detected, not warned about
 def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
     """Simulate runs that share ``dt``, duration and N in one vectorized loop; a run whose states
-    leave ``|.| < DIVERGENCE_LIMIT`` is marked diverged (``BatchResult.diverged_at_s``)."""
+    leave ``|.| < DIVERGENCE_LIMIT`` is marked diverged (``BatchResult.diverged_at_s``). Every step
+    calls the live loop's objects (the leader's law, :class:`ConsensusLaw`, the Luenberger and the
+    distributed observers), stacked over the runs."""
     from gcs.control import model
 
     if not runs:
@@ -119,84 +215,17 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
     if len(keys) != 1:
         raise ValueError(f"runs of one batch must share dt, duration and N; got {sorted(keys)}")
     dt, duration, n = next(iter(keys))
-    plant = model.paper_plant()
-    a, b, c = (np.asarray(m, dtype=float) for m in (plant.A, plant.B, plant.C))
-    s_n, v_n = len(runs), n + 1
     steps = round(duration / dt)
-    t = np.arange(steps + 1) * dt
-
-    # -- per-run constants ------------------------------------------------------------------
-    kt = np.stack([r.K.T for r in runs])  # (S, 4, 2)
-    x_ref = np.stack([r.X for r in runs])  # (S, 4, 2)
-    ad, bd = zoh(a, b, dt)
-    observers = [DiscreteObserver.from_plant(plant, r.L, dt) for r in runs]
-    o_ad = np.stack([o.F.T for o in observers])
-    o_bd = np.stack([o.G.T for o in observers])
-    o_ld = np.stack([o.Ld.T for o in observers])
-    ea_t = np.stack([np.asarray(scipy_expm(r.A1 * dt)).T for r in runs])  # (S, 2, 2)
-    # feedforward at mid-step (U e^{A1 dt/2} v) or at the sample (U v), folded into one matrix
-    ff_t = np.stack(
-        [
-            (np.asarray(scipy_expm(r.A1 * dt / 2)) if r.scenario.sim.feedforward_midpoint else np.eye(2)).T
-            @ r.U.T
-            for r in runs
-        ]
-    )  # (S, 2, 2)
-    h_vec = np.stack([r.h for r in runs])  # (S, N, 4)
-    q1 = np.stack([formation_compensation(a, np.linalg.pinv(b), r.h) for r in runs])  # (S, N, 2)
-    use_applied = np.array([r.scenario.sim.observer_input == "applied" for r in runs])[:, None, None]
-    use_clipped = np.array([r.scenario.sim.observer_input == "clipped" for r in runs])[:, None, None]
-
-    # -- schedules -> per-step tables -------------------------------------------------------
-    graphs: list[F64] = []
-    decays: list[F64] = []
-    gidx = np.zeros((steps, s_n), dtype=np.intp)
-    mu = np.zeros((steps, s_n, v_n, 2))
-    sat_on = np.zeros((steps, s_n, v_n), dtype=bool)
-    sat_lo = np.zeros((s_n, 2))
-    sat_hi = np.zeros((s_n, 2))
-    t_step = t[:steps]
-    for s, r in enumerate(runs):
-        sch = r.schedule
-        bps = np.asarray(sch.graph_breakpoints(), dtype=float)
-        seg_times = [0.0, *bps.tolist()]
-        base = len(graphs)
-        for ts in seg_times:
-            hm = follower_graph(sch.topology_at(ts))
-            graphs.append(hm)
-            decays.append(graph_decay(hm, r.scenario.control.do_gain, dt))
-        gidx[:, s] = base + np.searchsorted(bps, t_step + 1e-9 * dt, side="right")
-        mu[:, s] = sch.mu_series(t_step)
-        lo, hi = r.scenario.faults.saturation_lo, r.scenario.faults.saturation_hi
-        sat_lo[s], sat_hi[s] = lo, hi
-        for ev in sch.saturations:
-            sat_on[:, s, ev.vehicle] = (t_step >= ev.start_s - 1e-9 * dt) & (t_step < ev.end_s - 1e-9 * dt)
-    h_table = np.stack(graphs)
-    eh_table = np.stack(decays)
-    any_sat = bool(sat_on.any())
-
-    # -- initial state ----------------------------------------------------------------------
-    v = np.stack([np.array([r.scenario.control.radius_m, 0.0]) for r in runs])  # (S, 2)
-    x = np.zeros((s_n, v_n, 4))
-    x[:, 0] = np.einsum("sij,sj->si", x_ref, v)
-    for s, r in enumerate(runs):
-        x[s, 1:] = x[s, 0] + r.h + np.asarray(r.scenario.formation.initial_error)
-    xh = x + np.stack([np.asarray(r.scenario.formation.observer_error) for r in runs])[:, None, :]
-    vh = v[:, None, :] + np.stack([np.asarray(r.scenario.formation.do_error) for r in runs])[:, None, :]
-    vh = np.broadcast_to(vh, (s_n, n, 2)).copy()
-
-    n_rec = steps // record_every + 1
-    x_hist = np.empty((n_rec, s_n, v_n, 4))
-    xh_hist = np.empty((n_rec, s_n, v_n, 4))
+    b = _batch(runs, model.paper_plant(), dt, steps, n)
+    x, xh, v, vh = _initial_state(runs, b.x_ref, n)
+    s_n, n_rec = len(runs), steps // record_every + 1
+    x_hist, xh_hist = np.empty((n_rec, s_n, n + 1, 4)), np.empty((n_rec, s_n, n + 1, 4))
     ref_hist = np.empty((n_rec, s_n, 2))
-    u_cmd_hist = np.empty((steps, s_n, v_n, 2))
-    u_app_hist = np.empty((steps, s_n, v_n, 2))
-    ad_t, bd_t, c_t = ad.T, bd.T, c.T
-    k0t = kt
-    ucmd = np.empty((s_n, v_n, 2))
-    same_bounds = bool(np.all(sat_lo == sat_lo[0]) and np.all(sat_hi == sat_hi[0]))
-    sat = Saturation(tuple(sat_lo[0]), tuple(sat_hi[0])) if same_bounds else None
-
+    u_cmd_hist, u_app_hist = np.empty((steps, s_n, n + 1, 2)), np.empty((steps, s_n, n + 1, 2))
+    ad_t, bd_t, c_t = b.a_d.T, b.b_d.T, b.c.T
+    ucmd = np.empty((s_n, n + 1, 2))
+    same = bool(np.all(b.sat_lo == b.sat_lo[0]) and np.all(b.sat_hi == b.sat_hi[0]))
+    sat = Saturation(tuple(b.sat_lo[0]), tuple(b.sat_hi[0])) if same else None
     diverged = np.full(s_n, -1, dtype=np.intp)  # first step with a state out of range, per run
     rec = 0
     for k in range(steps):
@@ -204,34 +233,13 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
             x_hist[rec], xh_hist[rec], ref_hist[rec] = x, xh, v
             rec += 1
         y = x @ c_t
-        # leader: u0 = K (xhat0 - X v) + U v
-        e0 = xh[:, 0] - np.einsum("sij,sj->si", x_ref, v)
-        ucmd[:, 0] = np.einsum("si,sij->sj", e0, k0t) + np.einsum("si,sij->sj", v, ff_t)
-        # followers: u = (H (x) K) Phi + q1 + U vhat
-        phi = xh[:, 1:] - xh[:, :1] - h_vec
-        hk = h_table[gidx[k]]
-        ucmd[:, 1:] = hk @ (phi @ kt) + q1 + vh @ ff_t
-        mu_k = mu[k]
-        if any_sat and sat_on[k].any():
-            if sat is not None:
-                clipped = apply_actuator(ucmd, mu_k, sat)
-            else:
-                clipped = (1.0 - mu_k) * np.clip(ucmd, sat_lo[:, None, :], sat_hi[:, None, :])
-            uapp = np.where(sat_on[k][..., None], clipped, apply_actuator(ucmd, mu_k))
-            # anti-windup view: the command limited to the known range, the unknown fault left out
-            ulim = np.where(sat_on[k][..., None], np.clip(ucmd, sat_lo[:, None, :], sat_hi[:, None, :]), ucmd)
-            uobs = np.where(use_applied, uapp, np.where(use_clipped, ulim, ucmd))
-        else:
-            uapp = apply_actuator(ucmd, mu_k)
-            uobs = np.where(use_applied, uapp, ucmd)
-        u_cmd_hist[k] = ucmd
-        u_app_hist[k] = uapp
-        # exact ZOH steps
-        x_new = x @ ad_t + uapp @ bd_t
-        xh = xh @ o_ad + uobs @ o_bd + y @ o_ld
-        ev = vh - v[:, None, :]
-        v = v @ ea_t[0] if s_n == 1 else np.einsum("si,sij->sj", v, ea_t)
-        vh = (eh_table[gidx[k]] @ ev) @ ea_t + v[:, None, :]
+        ucmd[:, 0] = leader_input(b.law.K, b.x_ref, b.law.U, xh[:, 0], v)
+        ucmd[:, 1:] = b.law(b.graphs[b.gidx[k]], xh[:, 1:], xh[:, 0], b.h, vh, q1=b.q1)
+        uapp, uobs = _actuate(b, k, ucmd, sat)
+        u_cmd_hist[k], u_app_hist[k] = ucmd, uapp
+        x_new = x @ ad_t + uapp @ bd_t  # the plant: exact ZOH step
+        xh = b.observer.step(xh, uobs, y)
+        vh, v = b.dobs.step(vh, v, b.gidx[k])
         x = x_new
         if k % _DIVERGENCE_EVERY == 0 and not (
             np.abs(x).max() < DIVERGENCE_LIMIT and np.abs(xh).max() < DIVERGENCE_LIMIT
@@ -245,20 +253,15 @@ def simulate(runs: Sequence[RunSetup], record_every: int = 1) -> BatchResult:
         x_hist[rec], xh_hist[rec], ref_hist[rec] = x, xh, v
     for run_i in np.flatnonzero(diverged >= 0):
         gone = np.arange(n_rec) * record_every >= diverged[run_i]
-        x_hist[gone, run_i] = np.nan
-        xh_hist[gone, run_i] = np.nan
-        u_cmd_hist[diverged[run_i] :, run_i] = np.nan
-        u_app_hist[diverged[run_i] :, run_i] = np.nan
-    diverged_at_s = np.where(diverged >= 0, diverged * dt, np.nan)
-
-    t_rec = t[::record_every]
+        x_hist[gone, run_i], xh_hist[gone, run_i] = np.nan, np.nan
+        u_cmd_hist[diverged[run_i] :, run_i], u_app_hist[diverged[run_i] :, run_i] = np.nan, np.nan
     y_hist = x_hist @ c_t
-    err = np.empty((n_rec, s_n, v_n, 2))
+    err = np.empty((n_rec, s_n, n + 1, 2))
     err[:, :, 0] = y_hist[:, :, 0] - ref_hist
-    err[:, :, 1:] = y_hist[:, :, 1:] - y_hist[:, :, :1] - (h_vec @ c_t)[None]
+    err[:, :, 1:] = y_hist[:, :, 1:] - y_hist[:, :, :1] - (b.h @ c_t)[None]
     return BatchResult(
-        tuple(runs), t_rec, x_hist, xh_hist, err, u_cmd_hist, u_app_hist, ref_hist, sat_lo, sat_hi, sat_on,
-        diverged_at_s,
+        tuple(runs), (np.arange(steps + 1) * dt)[::record_every], x_hist, xh_hist, err, u_cmd_hist,
+        u_app_hist, ref_hist, b.sat_lo, b.sat_hi, b.sat_on, np.where(diverged >= 0, diverged * dt, np.nan),
     )
 
 
