@@ -36,7 +36,6 @@ __all__ = ["add_demo_parser", "run_demo"]
 LEADER, FOLLOWERS = 1, (2, 3, 4, 5)
 DRILL_SYSID = 5  # the paper's UAV 4 (UAV 0 is the leader, sysid 1)
 HOLD_M = 5.0  # the other followers stay within this of their slots
-HOLDOFF_S = 30.0  # security.ace_holdoff_s of the demo (see _demo)
 
 
 def _free_tcp_port() -> int:
@@ -63,8 +62,12 @@ def _check_times(a: argparse.Namespace) -> str | None:
     for name, v in vals.items():
         if not (math.isfinite(v) and 0.0 < v <= 600.0):
             return f"{name} must be in (0, 600] s, got {v}"
-    if not a.cut_at + a.cut_for + 3.0 + HOLDOFF_S <= a.fail_at < a.duration - 10.0:
-        return (f"the drills need --cut-at + --cut-for + {3.0 + HOLDOFF_S:g} <= --fail-at < --duration - 10 "
+    from gcs.service.config import SecuritySection
+
+    sec = SecuritySection.model_validate({})  # the shipped defaults: the demo has no tuning of its own
+    settle = sec.rejoin_after_s + sec.ace_holdoff_s + sec.ace_window_s
+    if not a.cut_at + a.cut_for + settle <= a.fail_at < a.duration - 10.0:
+        return (f"the drills need --cut-at + --cut-for + {settle:g} <= --fail-at < --duration - 10 "
                 "(time to rejoin and converge before the failure, and to recover after it)")
     return None
 
@@ -118,10 +121,9 @@ async def _demo(args: argparse.Namespace, out: Path, endpoint: str
         "link": {"listen": "127.0.0.1:0", "forward": None, "tlog_dir": str(out)},
         "fleet": {"leader": LEADER, "followers": list(FOLLOWERS), "reacquire": True},
         "status": {"interval_s": 10.0},
-        # a rejoining vehicle comes back ~31 m/s x (cut + rejoin_after_s) behind its slot and needs
-        # ~20-25 s to close the gap (airspeed 45 m/s at most against the formation's 31 m/s): no ACE
-        # decision until its transient has left the 5 s ACE window
-        "security": {"event_log": str(out / "events.jsonl"), "ace_holdoff_s": HOLDOFF_S},
+        # the shipped security defaults: a rejoining vehicle is pinned to the leader only until it is
+        # near its slot, and out of the ACE rule while its window holds the approach
+        "security": {"event_log": str(out / "events.jsonl")},
         "bus": {"listen": [endpoint]},
     }, source="demo")
     say: Callable[[str], None] = lambda line: print(line, flush=True)  # noqa: E731
@@ -199,12 +201,17 @@ def _report(service: Any, args: argparse.Namespace, modes: list[tuple[float, int
         return next((e for e in events if e["kind"] == kind and e.get("sysid") == DRILL_SYSID
                      and e["t_s"] >= after), None)
 
-    rejoin = first("rejoin", args.cut_at)
+    rejoin = first("rejoin", args.cut_at) or first("link_restored", args.cut_at)
+    complete = first("rejoin_complete", args.cut_at) or first("link_restored", args.cut_at)
     isolate = first("isolate", args.fail_at)
     loiter = next((t for t, s, m in modes if s == DRILL_SYSID and m == "LOITER" and args.cut_at <= t), None)
     t_end = float(arrays["t"][-1]) if arrays["t"].size else 0.0
     hold_cut = _errors_in(arrays, args.cut_at, args.cut_at + args.cut_for, others)
     recovered = _errors_in(arrays, t_end - 5.0, t_end, others)
+    # the rejoin window: from the rejoin's start until the failure drill, UAV 4 converging on its slot
+    rj_lo = rejoin["t_s"] if rejoin else args.cut_at + args.cut_for
+    hold_rejoin = _errors_in(arrays, rj_lo, args.fail_at, others)
+    early_isolation = [e for e in events if e["kind"] == "isolate" and e["t_s"] < args.fail_at]
     latency = drill_loss["latency_s"] if drill_loss else None
     checks: dict[str, dict[str, Any]] = {
         "link_loss_detected": {"ok": drill_loss is not None and drill_loss["detected_at_s"] is not None,
@@ -212,7 +219,12 @@ def _report(service: Any, args: argparse.Namespace, modes: list[tuple[float, int
         "topology_within_0.5_s": {"ok": latency is not None and latency <= 0.5, "latency_s": latency},
         "others_hold_during_cut": {"ok": hold_cut < HOLD_M, "max_error_m": hold_cut, "bound_m": HOLD_M},
         "uav4_loiters_by_itself": {"ok": loiter is not None, "t_s": loiter},
-        "uav4_rejoins": {"ok": rejoin is not None, "t_s": rejoin["t_s"] if rejoin else None},
+        "uav4_rejoins": {"ok": rejoin is not None and complete is not None,
+                         "t_s": rejoin["t_s"] if rejoin else None,
+                         "complete_t_s": complete["t_s"] if complete else None},
+        "others_hold_during_rejoin": {"ok": hold_rejoin < HOLD_M and not early_isolation,
+                                      "max_error_m": hold_rejoin, "bound_m": HOLD_M,
+                                      "isolated_before_failure": [e["sysid"] for e in early_isolation]},
         "uav4_isolated_after_failure": {"ok": isolate is not None,
                                         "t_s": isolate["t_s"] if isolate else None,
                                         "ace": isolate["ace"] if isolate else None},

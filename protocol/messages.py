@@ -68,6 +68,7 @@ CONFIG_SCHEMA: Final = "frftc.config/1"
 SECURITY_EVENT_KINDS: frozenset[str] = frozenset({
     "link_lost", "rejoin", "isolate", "densify", "set_topology", "operator_isolate", "operator_rejoin",
     "leader_lost", "leader_restored", "rewire", "resynthesis_started", "gain_updated", "gain_failed",
+    "common_mode_outage", "mode_change", "link_restored", "rejoin_complete",
 })
 #: Service-level event kinds (life cycle, drills, commands, vehicles, the bus itself).
 SERVICE_EVENT_KINDS: frozenset[str] = frozenset({
@@ -110,7 +111,7 @@ class StateMsg(Payload):
     unix_time_s: float = Field(ge=0, description="wall clock, s since 1970")
     mode: str = Field(min_length=1, max_length=32, description="ArduPlane mode name, e.g. GUIDED")
     armed: bool
-    status: Literal["ACTIVE", "LOST", "ISOLATED"]
+    status: Literal["ACTIVE", "LOST", "ISOLATED", "REJOINING", "PARKED"]
     link_up: bool
     link_age_s: float | None = Field(ge=0, description="s since the last valid message; None: never heard")
     pos_ned_m: Vec3

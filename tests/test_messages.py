@@ -214,7 +214,7 @@ def test_telemetry_field_errors_name_the_field() -> None:
     for field, value, expected in [
         ("sysid", 0, "sysid: Input should be greater than or equal to 1"),
         ("role", "wingman", "role: Input should be 'leader' or 'follower'"),
-        ("status", "GONE", "status: Input should be 'ACTIVE', 'LOST' or 'ISOLATED'"),
+        ("status", "GONE", "status: Input should be 'ACTIVE', 'LOST', 'ISOLATED', 'REJOINING' or 'PARKED'"),
         ("pos_ned_m", [1, 2], "pos_ned_m.2: Field required"),
         ("formation_id", "a/b", "formation_id: formation id 'a/b' must not contain '/'"),
         ("link_age_s", -1, "link_age_s: Input should be greater than or equal to 0"),

@@ -81,9 +81,10 @@ def test_operator_rejoin_an_isolated_follower_and_a_lost_one_early() -> None:
     run(s, stream(fleet(s), 2.0, 2.5, down=lambda t: [3] if t < 2.2 else []))  # 3's link back at 2.2
     d = s.rejoin(2.5, 5)
     assert d.kind is K.OPERATOR_REJOIN and d.actions == (CommandMode(5, 15), Reset(5))
-    assert s.status(5) is Status.ACTIVE
+    assert s.status(5) is Status.REJOINING  # staged: pinned to the leader only until near its slot
     d = s.rejoin(2.5, 3)  # LOST, link up 0.3 s < rejoin_after_s: the operator skips the wait
-    assert s.status(3) is Status.ACTIVE and same_graph(d.after, line(4))
+    assert s.status(3) is Status.REJOINING and d.rejoining == (3, 5)
+    assert d.after.edges == ((1, 3),) and d.after.pinned == (1, 2, 4)  # nodes 2 and 4 pinned only
 
 
 # --------------------------------------------------------------------------------- bad commands

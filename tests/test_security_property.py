@@ -43,9 +43,14 @@ step = st.one_of(
 def check(s: SecuritySchema) -> None:
     t = s.topology
     assert t.is_valid(), t
-    removed = {s.node_of(x) for x in s.config.follower_sysids if s.status(x) is not Status.ACTIVE}
+    removed = {s.node_of(x) for x in s.config.follower_sysids
+               if s.status(x) not in (Status.ACTIVE, Status.REJOINING)}
+    staged = {s.node_of(x) for x in s.config.follower_sysids if s.status(x) is Status.REJOINING}
     assert set(t.isolated) == removed
-    assert same_graph(t, rewire(s.base, removed, s.config.rewire_rule).topology)
+    # a rejoining follower hears the leader only: pinned, no edge
+    assert staged <= set(t.pinned) and not [e for e in t.edges if staged & set(e)]
+    rest = rewire(s.base, removed | staged, s.config.rewire_rule).topology
+    assert t.edges == rest.edges and set(t.pinned) == set(rest.pinned) | staged
     assert len(s.eigenvalues) == t.n - len(removed)
 
 

@@ -18,6 +18,7 @@ from gcs.security import (
     Decision,
     DecisionKind,
     Reset,
+    ResyncReference,
     Resynthesize,
     SecurityConfig,
     SecuritySchema,
@@ -38,8 +39,11 @@ def make(base: Topology | None = None, followers: Iterable[int] | None = None,
          **kw: object) -> SecuritySchema:
     base = line(4) if base is None else base
     followers = tuple(range(2, 2 + base.n)) if followers is None else tuple(followers)
+    # ace_persist_s 0 and no short-loss resume (restore_after_s huge) unless a test asks: these tests
+    # check the rules one at a time (tests/test_security_recovery.py has the recovery rules)
     args: dict[str, object] = {"lam_lo": 0.1, "lam_hi": 5.5, "rejoin_after_s": 2.0, "arm_after_s": 0.0,
-                               "ace_holdoff_s": 5.0, "ace_threshold": 10.0}
+                               "ace_holdoff_s": 5.0, "ace_threshold": 10.0, "ace_persist_s": 0.0,
+                               "restore_after_s": 1e6}
     args.update(kw)
     return SecuritySchema(SecurityConfig(leader_sysid=LEADER, follower_sysids=followers, base=base, **args))  # type: ignore[arg-type]
 
@@ -173,16 +177,22 @@ def test_rejoin_after_rejoin_after_s_and_not_before() -> None:
     d = ds[0]
     assert d.t_s == pytest.approx(5.0) and d.sysid == 4 and d.epoch == 2
     assert d.actions == (CommandMode(4, 15), Reset(4))
-    assert same_graph(d.after, line(4)) and s.status(4) is Status.ACTIVE and d.lost == ()
+    # staged: node 3 (sysid 4) hears the leader only, no neighbour hears it
+    assert s.status(4) is Status.REJOINING and d.lost == () and d.rejoining == (4,)
+    assert 3 in d.after.pinned and all(3 not in e for e in d.after.edges) and 3 not in d.after.isolated
     assert "link up for 2.00 s" in d.reason
     check_decision(d, s)
+    ds = run(s, stream(fleet(s), 6.0, 8.0))  # healthy at its slot: joins the graph after rejoin_settle_s
+    assert [d.kind for d in ds] == [K.REJOIN_COMPLETE] and ds[0].t_s == pytest.approx(7.0)
+    assert same_graph(ds[0].after, line(4)) and s.status(4) is Status.ACTIVE
 
 
 def test_rejoin_restores_the_base_minus_the_still_removed() -> None:
     s = make(line(4))
     down = lambda t: ([3] if t >= 1 else []) + ([4] if 2 <= t < 3 else [])  # noqa: E731
-    ds = run(s, stream(fleet(s), 0.0, 6.0, down=down))
-    assert [(d.kind, d.sysid) for d in ds] == [(K.LINK_LOST, 3), (K.LINK_LOST, 4), (K.REJOIN, 4)]
+    ds = run(s, stream(fleet(s), 0.0, 7.0, down=down))
+    assert [(d.kind, d.sysid) for d in ds] == [(K.LINK_LOST, 3), (K.LINK_LOST, 4), (K.REJOIN, 4),
+                                               (K.REJOIN_COMPLETE, 4)]
     assert same_graph(ds[-1].after, rewire(line(4), [2], "bridge").topology)
 
 
@@ -301,7 +311,8 @@ def test_leader_loss_and_restore() -> None:
     assert same_graph(d.after, line(4)) and d.epoch == 0 and not d.changed
     ds = run(s, stream(fleet(s), 10.0, 13.0))
     assert [d.kind for d in ds] == [K.LEADER_RESTORED]
-    assert ds[0].t_s == pytest.approx(12.0) and ds[0].actions == (UseVirtualLeader(False),)
+    assert ds[0].t_s == pytest.approx(12.0) and ds[0].actions == (
+        CommandMode(1, 15), Reset(1), ResyncReference(20.0), UseVirtualLeader(False))
     assert not s.virtual_leader and s.status(1) is Status.ACTIVE
 
 
@@ -379,7 +390,7 @@ def test_decision_to_dict_is_plain_json_and_round_trips_the_graphs() -> None:
         {"type": "reset", "sysid": 4},
     ]
     json.dumps(s.state_dict(), allow_nan=False)
-    assert s.state_dict()["status"] == {"2": "active", "3": "active", "4": "active", "5": "active"}
+    assert s.state_dict()["status"] == {"2": "active", "3": "active", "4": "rejoining", "5": "active"}
 
 
 def test_quiet_ticks_make_no_decision() -> None:

@@ -142,6 +142,11 @@ class FormationController:
         self.virtual_leader = False
         self.k = 0
         self._last_u: F64 | None = None
+        # hand-back from the virtual leader to the returned leader: an offset (n,) added to the
+        # leader's estimate in the law, ramped from 1 to 0 over _handoff_n ticks (no step)
+        self._handoff: F64 | None = None
+        self._handoff_n = 0
+        self._handoff_k = 0
 
     # ------------------------------------------------------------------------------ set-up
     def _check_graph(self, H: ArrayLike) -> F64:
@@ -180,6 +185,33 @@ class FormationController:
         if i > 0:
             self.vhat[i - 1] = self.v
 
+    def resync_phase(self, leader_pos: ArrayLike, handback_ticks: int) -> float:
+        """Move the exosystem's phase to the leader's measured position ``leader_pos`` (2,) (model
+        frame: around the circle centre), keeping the circle's radius; the distributed observers
+        follow exactly. With the virtual leader on (the leader is returning) the followers are handed
+        back to the leader's estimate over ``handback_ticks`` ticks: the law adds the offset between
+        the reference they were flying and the leader's estimate, ramped to zero. Returns the phase
+        change, rad."""
+        p = np.asarray(leader_pos, dtype=float).reshape(2)
+        r = float(np.hypot(*self.v))
+        d = float(np.hypot(*p))
+        if not (d > 1e-6 and np.isfinite(d)):
+            return 0.0
+        old_v = self.v.copy()
+        old_xh0 = self.X @ old_v if self.virtual_leader else self.xhat[0].copy()
+        self.v = p * (r / d)
+        self.vhat = np.tile(self.v, (self.N, 1))
+        self.xref[0] = self.X @ self.v
+        if self.virtual_leader and handback_ticks > 0:
+            self._handoff = np.asarray(old_xh0 - self.xhat[0], dtype=float)
+            self._handoff_n = self._handoff_k = int(handback_ticks)
+        return float(np.arctan2(old_v[0] * self.v[1] - old_v[1] * self.v[0], old_v @ self.v))
+
+    @property
+    def handing_back(self) -> bool:
+        """True while the followers' hand-back ramp to the returned leader runs."""
+        return self._handoff is not None
+
     def reference_state(self) -> F64:
         """The leader's reference state ``X v`` (n,)."""
         return np.asarray(self.X @ self.v)
@@ -196,6 +228,12 @@ class FormationController:
         ff = self.U @ (self._ff_half @ v)
         # followers: the consensus law over the current graph
         xh0 = x_ref0 if self.virtual_leader else self.xhat[0]
+        ho = self._handoff
+        if ho is not None and not self.virtual_leader:
+            xh0 = xh0 + ho * (self._handoff_k / self._handoff_n)
+            self._handoff_k -= 1
+            if self._handoff_k <= 0:
+                self._handoff = None
         vh_ff = self.vhat @ self._ff_half.T
         u_f = self.law(self.H, self.xhat[1:], xh0, self.h, vh_ff, q1=self.q1)
         u = np.vstack([ff[None, :], u_f])
@@ -207,9 +245,13 @@ class FormationController:
         sp_acc = out.acceleration(base, u)
         slot = np.empty_like(sp_pos)
         slot[0] = out.position(x_ref0)
-        slot[1:] = y[0] + out.position(self.h)
+        if self.virtual_leader or ho is not None:
+            # the leader is lost (or being handed back): the followers fly the reference, and their
+            # error is from the slots they are asked to hold, not from a stale leader sample
+            slot[1:] = out.position(xh0) + out.position(self.h)
+        else:
+            slot[1:] = y[0] + out.position(self.h)
         error = y - slot
-        error[1:] = y[1:] - y[0] - out.position(self.h)
         # advance: reference models, observers, exosystem and distributed observer
         self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
         self.xref[0] = self.X @ (self.EA @ v)

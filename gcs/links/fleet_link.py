@@ -24,6 +24,7 @@ import asyncio
 import contextlib
 import logging
 import operator
+import select
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -364,6 +365,21 @@ class FleetLink:
         lost = [s for s, v in self.views.items() if v.liveness.update(t_s)]
         self.link_events.extend((s, "lost", t_s) for s in lost)
         return lost
+
+    def rx_pending(self) -> bool:
+        """True while fleet datagrams wait unread (in the receive queue or the socket): after a stall
+        of this process they are there on resume, and liveness must not be judged before they are
+        read."""
+        ep = self._main
+        if ep is None:
+            return False
+        if not ep.queue.empty():
+            return True
+        sock = ep.transport.get_extra_info("socket")
+        if sock is None:
+            return False
+        ready, _, _ = select.select([sock.fileno()], [], [], 0)
+        return bool(ready)
 
     def drain_link_events(self) -> list[tuple[int, str, float]]:
         out, self.link_events = self.link_events, []

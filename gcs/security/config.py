@@ -48,6 +48,22 @@ class SecurityConfig:
     rejoins (also the leader's restore delay). ``resynth_margin``: relative margin on the end of the
     interval a new spectrum pushes out. The defaults are placeholders of the right order (the paper's
     20 s ACE window); the service sets them from its own configuration.
+
+    Stalls, modes and recovery: ``stall_gap_s``: a gap of the service's own tick longer than this is
+    a stall of the ground station (a common-mode outage, source "gcs"); ``fleet_silence_s``: a link
+    going down while every link that was up is silent at least this long is a stall of the fleet
+    (source "fleet"; keep it below the link-loss detection time); ``common_mode_max_s``: a
+    common-mode outage lasting longer falls back to per-link handling (well past ``guid_timeout_s``:
+    the vehicles are loitering by then). ``guid_timeout_s``: the vehicles' GUID_TIMEOUT, s (a link
+    down for less cannot have put the vehicle in LOITER by itself). ``resume_radius_m``: a follower
+    back in GUIDED within this of its slot resumes at once (``link_restored``) once its link has
+    been up for ``restore_after_s``. ``rejoin_radius_m`` /
+    ``rejoin_settle_s``: a REJOINING follower joins the graph once within the radius for the settle
+    time. ``ace_window_s``: the ACE window; a follower is out of the ACE rule for that long after it
+    completed a rejoin or was reset (its entries hold the transient). ``ace_persist_s``: the ACE must
+    stay over the threshold this long before the rule acts. ``mode_grace_s``: after we command a
+    mode, another mode is not a mode change for this long. ``handback_s``: the followers' ramp from
+    the virtual leader back to the returned leader.
     """
 
     leader_sysid: int
@@ -65,6 +81,18 @@ class SecurityConfig:
     isolate_mode: int = int(PlaneMode.LOITER)
     reacquire_mode: int = int(PlaneMode.GUIDED)
     resynth_margin: float = 0.05
+    stall_gap_s: float = 0.25
+    fleet_silence_s: float = 0.1
+    common_mode_max_s: float = 8.0
+    guid_timeout_s: float = 3.0
+    resume_radius_m: float = 10.0
+    restore_after_s: float = 0.1
+    rejoin_radius_m: float = 3.0
+    rejoin_settle_s: float = 1.0
+    ace_window_s: float = 5.0
+    ace_persist_s: float = 1.0
+    mode_grace_s: float = 3.0
+    handback_s: float = 20.0
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -122,8 +150,24 @@ class SecurityConfig:
         for name, v in (("lam_lo", lo), ("lam_hi", hi), ("ace_threshold", thr),
                         ("dominance_share", share), ("resynth_margin", margin)):
             set_(self, name, v)
-        for name in ("ace_holdoff_s", "arm_after_s", "rejoin_after_s"):
+        for name in ("ace_holdoff_s", "arm_after_s", "rejoin_after_s", "rejoin_settle_s", "ace_window_s",
+                     "restore_after_s",
+                     "ace_persist_s", "mode_grace_s", "handback_s"):
             set_(self, name, _finite(name, getattr(self, name), lo=0.0))
+        for name in ("stall_gap_s", "fleet_silence_s", "common_mode_max_s", "guid_timeout_s",
+                     "resume_radius_m", "rejoin_radius_m"):
+            set_(self, name, _finite(name, getattr(self, name), lo=0.0, lo_open=True))
+        if abs(self.rejoin_after_s - self.guid_timeout_s) < 0.5:
+            # equal, a rejoin races the vehicle's own GUID_TIMEOUT: it is commanded back to GUIDED
+            # just as it drops to LOITER (or just after), and the outcome depends on tick timing
+            raise SecurityConfigError(
+                f"rejoin_after_s ({self.rejoin_after_s:g}) must differ from guid_timeout_s "
+                f"({self.guid_timeout_s:g}) by at least 0.5 s")
+        if self.common_mode_max_s <= self.guid_timeout_s:
+            raise SecurityConfigError(
+                f"common_mode_max_s ({self.common_mode_max_s:g}) must exceed guid_timeout_s "
+                f"({self.guid_timeout_s:g}): the fall-back to per-link handling comes after the vehicles' "
+                "own failsafe")
 
     @property
     def n(self) -> int:

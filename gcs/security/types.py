@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
@@ -22,6 +22,7 @@ __all__ = [
     "Decision",
     "DecisionKind",
     "Reset",
+    "ResyncReference",
     "Resynthesize",
     "SecurityCommandError",
     "SecurityConfigError",
@@ -48,12 +49,18 @@ class SecurityInputError(ValueError):
 
 class Status(StrEnum):
     """Where a follower stands. ACTIVE: in the graph. LOST: removed because its link is down; it
-    rejoins by itself once its link has been up for ``rejoin_after_s``. ISOLATED: removed by the
-    fault rule or the operator; only an operator ``rejoin`` brings it back."""
+    comes back by itself (``link_restored`` at once after a short loss, else a staged ``rejoin``
+    once its link has been up for ``rejoin_after_s``). ISOLATED: removed by the fault rule or the
+    operator; only an operator ``rejoin`` brings it back. REJOINING: pinned to the leader only (no
+    neighbour hears it) until it is near its slot (``rejoin_complete``). PARKED: it left GUIDED while
+    its link was up (operator, failsafe): out of the graph, not fought; an operator ``rejoin`` brings
+    it back."""
 
     ACTIVE = "active"
     LOST = "lost"
     ISOLATED = "isolated"
+    REJOINING = "rejoining"
+    PARKED = "parked"
 
 
 class DecisionKind(StrEnum):
@@ -68,6 +75,10 @@ class DecisionKind(StrEnum):
     LEADER_RESTORED = "leader_restored"
     GAIN_UPDATED = "gain_updated"
     GAIN_FAILED = "gain_failed"
+    COMMON_MODE_OUTAGE = "common_mode_outage"
+    MODE_CHANGE = "mode_change"
+    LINK_RESTORED = "link_restored"
+    REJOIN_COMPLETE = "rejoin_complete"
 
 
 # ----------------------------------------------------------------------------------------- inputs
@@ -78,11 +89,13 @@ class VehicleObs:
     """One vehicle's state as the service sees it at a tick.
 
     ``link_up``: the link layer's verdict (with its own hysteresis). ``link_age_s``: s since the last
-    valid message (only quoted in reasons). ``healthy``: link up, in GUIDED, no failsafe, finite state
-    (reported, not used by a rule: a LOST vehicle loiters by its own GUID_TIMEOUT failsafe, so it
-    cannot be healthy before the rejoin commands it back to GUIDED). ``error_m``: formation error
-    (north, east) from its slot, m. ``ace_entry``: its x plus z squared-L2 entries over the
-    sliding ACE window, m^2 s.
+    valid message (the fleet-stall rule compares them; quoted in reasons). ``healthy``: link up, in
+    GUIDED, no failsafe, finite state: a follower that is not healthy never completes a rejoin nor
+    resumes after a short loss. ``error_m``: formation error (north, east) from its slot, m.
+    ``ace_entry``: its x plus z squared-L2 entries over the sliding ACE window, m^2 s. ``mode``: the
+    ArduPlane custom mode of its last HEARTBEAT (None: none yet); ``mode_age_s``: s since that
+    HEARTBEAT (a mode older than the link's return is not evidence of the vehicle's mode now).
+    ``failsafe``: the vehicle reports a failsafe (MAV_STATE_CRITICAL).
     """
 
     sysid: int
@@ -91,6 +104,9 @@ class VehicleObs:
     healthy: bool = True
     error_m: tuple[float, float] = (0.0, 0.0)
     ace_entry: float = 0.0
+    mode: int | None = int(PlaneMode.GUIDED)
+    mode_age_s: float = 0.0
+    failsafe: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,11 +115,13 @@ class TickObs:
     decreasing). ``vehicles``: by sysid, leader included; a configured vehicle missing from it counts
     as link down; unknown sysids are ignored. ``ace``: the service's sliding-window ACE over all
     vehicles, m^2 s (quoted in reasons; the rules use the ACE over the vehicles still in the graph,
-    see :meth:`gcs.security.schema.SecuritySchema.tick`)."""
+    see :meth:`gcs.security.schema.SecuritySchema.tick`). ``gap_s``: the ground station's own
+    monotonic gap since its previous tick started, s (a stall of the service itself; 0 = unknown)."""
 
     t_s: float
     vehicles: Mapping[int, VehicleObs]
     ace: float | None = None
+    gap_s: float = 0.0
 
 
 # ---------------------------------------------------------------------------------------- actions
@@ -157,7 +175,19 @@ class UseVirtualLeader:
         return {"type": "use_virtual_leader", "on": self.on}
 
 
-Action = CommandMode | Resynthesize | Reset | UseVirtualLeader
+@dataclass(frozen=True, slots=True)
+class ResyncReference:
+    """The leader is back: move the exosystem's phase to where the leader actually is (its measured
+    position around the circle centre) and hand the followers from the virtual leader back to the
+    leader's estimate over ``handback_s`` (a ramp of the offset between the two: no step)."""
+
+    handback_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "resync_reference", "handback_s": self.handback_s}
+
+
+Action = CommandMode | Resynthesize | Reset | UseVirtualLeader | ResyncReference
 
 
 def action_to_dict(a: Action) -> dict[str, Any]:
@@ -180,7 +210,9 @@ class Decision:
     followers, ascending; ``covered``: all of them inside ``interval``, the certified interval of the
     installed gain at decision time; ``ace``: the ACE over the vehicles in the graph at that tick,
     m^2 s (None when unknown); ``epoch``: increments with every change of the applied graph;
-    ``lost``/``isolated``: sysids in that state after the decision.
+    ``lost``/``isolated``/``rejoining``/``parked``: sysids in that state after the decision;
+    ``detail``: kind-specific figures as plain scalars (``common_mode_outage``: ``source`` "gcs" or
+    "fleet", ``length_s``, ``fallback``; ``mode_change``: ``mode``, ``mode_name``, ``commanded``).
     """
 
     t_s: float
@@ -200,6 +232,9 @@ class Decision:
     lost: tuple[int, ...] = ()
     isolated: tuple[int, ...] = ()
     virtual_leader: bool = False
+    rejoining: tuple[int, ...] = ()
+    parked: tuple[int, ...] = ()
+    detail: Mapping[str, str | int | float | bool | None] = field(default_factory=dict)
 
     @property
     def changed(self) -> bool:
@@ -228,4 +263,7 @@ class Decision:
             "lost": list(self.lost),
             "isolated": list(self.isolated),
             "virtual_leader": self.virtual_leader,
+            "rejoining": list(self.rejoining),
+            "parked": list(self.parked),
+            "detail": {k: _num(v) if isinstance(v, float) else v for k, v in self.detail.items()},
         }

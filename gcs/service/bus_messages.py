@@ -114,7 +114,7 @@ def decision_event(d: Decision, unix_time_s: float) -> EventMsg:
     # the removed set before the decision is not in the Decision: the graph's isolated nodes carry it
     before_gone = [f[k - 1] for k in sorted(d.before.isolated)]
     before = topology_snapshot(d.before, f, isolated=before_gone)
-    after = topology_snapshot(d.after, f, lost=d.lost, isolated=d.isolated)
+    after = topology_snapshot(d.after, f, lost=d.lost, isolated=(*d.isolated, *d.parked))
     return EventMsg(
         t_s=d.t_s, unix_time_s=unix_time_s, kind=d.kind.value, reason=d.reason[:2000], sysid=d.sysid,
         epoch=d.epoch, before=before, after=after,
@@ -122,7 +122,8 @@ def decision_event(d: Decision, unix_time_s: float) -> EventMsg:
         interval=(float(d.interval[0]), float(d.interval[1])),
         ace=None if d.ace is None else max(0.0, _num(d.ace)),
         actions=[_scalars(a.to_dict()) for a in d.actions],
-        detail={"changed": d.changed, "virtual_leader": d.virtual_leader},
+        detail={**d.detail, "changed": d.changed, "virtual_leader": d.virtual_leader,
+                "rejoining": list(d.rejoining), "parked": list(d.parked)},
     )
 
 

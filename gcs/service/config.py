@@ -160,10 +160,27 @@ class SecuritySection(BaseModel):
                                    "ACE entries above which it is isolated")
     ace_holdoff_s: float = Field(10.0, ge=0.0, le=3600.0, description="no ACE decision this long after a "
                                  "change (the window must flush), s")
+    ace_persist_s: float = Field(1.0, ge=0.0, le=600.0, description="the ACE must stay over the threshold "
+                                 "this long before the rule acts, s")
     arm_after_s: float = Field(5.0, ge=0.0, le=3600.0, description="no ACE decision this long after the "
                                "formation starts (start transient), s")
-    rejoin_after_s: float = Field(3.0, ge=0.0, le=3600.0, description="a lost vehicle's link must be up "
-                                  "this long before it rejoins, s")
+    rejoin_after_s: float = Field(1.5, ge=0.0, le=3600.0, description="a lost vehicle's link must be up "
+                                  "this long before its staged rejoin starts (not guid_timeout_s), s")
+    guid_timeout_s: float = Field(3.0, gt=0.0, le=600.0, description="the vehicles' GUID_TIMEOUT: no "
+                                  "setpoint this long and they loiter, s")
+    resume_radius_m: float = Field(10.0, gt=0.0, le=1000.0, description="a follower back from a short loss, "
+                                   "still in GUIDED and within this of its slot, resumes at once, m")
+    rejoin_radius_m: float = Field(3.0, gt=0.0, le=1000.0, description="a rejoining follower joins the "
+                                   "graph once within this of its slot, m")
+    rejoin_settle_s: float = Field(1.0, ge=0.0, le=600.0, description="... for this long, s")
+    fleet_silence_s: float = Field(0.1, gt=0.0, le=60.0, description="a link lost while every link was "
+                                   "silent this long is a fleet stall (one common-mode outage), s")
+    common_mode_max_s: float = Field(8.0, gt=0.0, le=3600.0, description="a common-mode outage longer "
+                                     "than this falls back to per-link handling, s")
+    mode_grace_s: float = Field(3.0, ge=0.0, le=600.0, description="after a mode command, another mode "
+                                "is not a mode change for this long, s")
+    handback_s: float = Field(20.0, ge=0.0, le=600.0, description="the followers' ramp from the virtual "
+                              "leader back to a returned leader, s")
     rewire_rule: Literal["bridge", "nearest"] = Field("bridge", description="how the graph is rewired "
                                                       "around a removed follower")
     dense_topology: Literal["full", "line"] = Field("full", description="the denser graph to switch to")
@@ -171,6 +188,16 @@ class SecuritySection(BaseModel):
                                                    "isolated vehicle")
     event_log: str | None = Field("logs/events.jsonl", description="append every decision here (JSONL); "
                                   "null = no log")
+
+    @model_validator(mode="after")
+    def _timings(self) -> SecuritySection:
+        if abs(self.rejoin_after_s - self.guid_timeout_s) < 0.5:
+            raise ValueError(f"rejoin_after_s ({self.rejoin_after_s:g}) must differ from guid_timeout_s "
+                             f"({self.guid_timeout_s:g}) by at least 0.5 s")
+        if self.common_mode_max_s <= self.guid_timeout_s:
+            raise ValueError(f"common_mode_max_s ({self.common_mode_max_s:g}) must exceed guid_timeout_s "
+                             f"({self.guid_timeout_s:g})")
+        return self
 
 
 class BusSection(BaseModel):

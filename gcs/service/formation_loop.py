@@ -206,6 +206,16 @@ class FormationLoop:
         pos = np.asarray(sample.extrapolated_ne(t_mono_s)) - self.centre_ne
         self.ctl.reset_vehicle(i, pos, sample.vel_ned_mps[:2])
 
+    def resync_reference(self, views: Mapping[int, VehicleView], t_mono_s: float, handback_s: float) -> None:
+        """The leader is back (or the fleet resumed): move the reference's phase to the leader's
+        measured position and, if the followers were flying the virtual leader, hand them back to the
+        leader over ``handback_s`` (see :meth:`FormationController.resync_phase`)."""
+        sample = views[self.sysids[0]].sample
+        if sample is None:
+            return
+        pos = np.asarray(sample.extrapolated_ne(t_mono_s)) - self.centre_ne
+        self.ctl.resync_phase(pos, max(0, round(handback_s / self.dt)))
+
     def follower_sysid(self, k: int) -> int:
         """Sysid of follower ``k`` (1..N, the Topology's node k)."""
         return self.sysids[k]
@@ -271,6 +281,7 @@ class FormationLoop:
         valid_l = valid.tolist()
         status = self.status
         active = Status.ACTIVE
+        rejoining = Status.REJOINING  # flown too: pinned to the leader, converging on its slot
         guided = int(PlaneMode.GUIDED)
         atan2 = math.atan2
         setpoints: list[Setpoint] = []
@@ -279,7 +290,7 @@ class FormationLoop:
             view, sample, up = seen[i]
             down = sample.pos_ned_m[2] if sample is not None else 0.0
             st = status[s]
-            flown = valid_l[i] and st is active and view.mode == guided
+            flown = valid_l[i] and (st is active or st is rejoining) and view.mode == guided
             if flown:
                 vn, ve = sp_vel[i]
                 an, ae = sp_acc[i]

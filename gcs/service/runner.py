@@ -147,6 +147,7 @@ class LiveService:
         self.link_sinks: list[Callable[[int, str, float], None]] = []
         self.bridge: BusBridge | None = None
         self._t_open: float | None = None
+        self._stream_asked: dict[int, float] = {}
 
     # ------------------------------------------------------------------------------- run
     async def run(self, stop: asyncio.Event | None = None,
@@ -341,11 +342,16 @@ class LiveService:
         st = self.stats
         end = self.duration_s
         views = self.link.views
+        prev_start: float | None = None
         while True:
             delay = sched.delay()
             await asyncio.sleep(delay if delay > 0 else 0)
             deadline = sched.next_deadline
             now = self.clock()
+            gap_s = 0.0 if prev_start is None else now - prev_start
+            prev_start = now
+            if gap_s > 2.0 * period:  # late: read what waits before judging anyone's link
+                await self._drain_rx()
             if self.t0_mono is None:  # the formation's t = 0 is the first tick's deadline
                 self.t0_mono = deadline
                 self.loop.start(views, deadline)
@@ -370,7 +376,9 @@ class LiveService:
             self.last_snapshot = snap
             self._run_actions(t_s)
             if self.security is not None:
-                self.security.tick(snap)
+                self.security.tick(snap, gap_s)
+            if st.ticks % 25 == 0:
+                self._keep_streams(now)
             for hook in self.hooks:
                 hook(snap)
             st.ticks += 1
@@ -378,6 +386,28 @@ class LiveService:
             st.compute_s.append(self.clock() - now)
             sched.step_done()
             st.late, st.skipped = sched.late, sched.skipped
+
+    async def _drain_rx(self, budget_s: float = 0.05) -> None:
+        """Let the event loop read the datagrams a stall left in the socket (one per loop iteration),
+        bounded by ``budget_s``: after a SIGSTOP the tick's timer is due before the readers ran, and
+        judging liveness then reads a full fleet as lost."""
+        until = self.clock() + budget_s
+        while self.link.rx_pending() and self.clock() < until:
+            await asyncio.sleep(0)
+
+    def _keep_streams(self, now: float, silent_s: float = 1.0, every_s: float = 2.0) -> None:
+        """Re-request the position stream (SET_MESSAGE_INTERVAL) of a vehicle whose link lives but
+        whose LOCAL_POSITION_NED stopped for ``silent_s`` (a vehicle reboot, a tool that reset its
+        intervals), at most every ``every_s``."""
+        asked = self._stream_asked
+        for s, v in self.link.views.items():
+            sample = v.sample
+            if (v.liveness.up and sample is not None and now - sample.rx_s > silent_s
+                    and now - asked.get(s, -math.inf) > every_s):
+                asked[s] = now
+                self.say(f"gcs: vehicle {s}: no position for {now - sample.rx_s:.1f} s while its link "
+                         "is up: position stream requested again")
+                self.spawn(self._ask_stream(s))
 
     def _report_links(self, t_s: float) -> None:
         for sysid, state, t in self.link.drain_link_events():
@@ -393,6 +423,7 @@ class LiveService:
     async def _command_mode(self, sysid: int, mode: int) -> None:
         try:
             await set_mode(self.link, self.waiter, sysid, mode)
+            self.link.views[sysid].mode = int(mode)  # acknowledged; the next HEARTBEAT confirms
             self.say(f"gcs: vehicle {sysid} commanded to {ardupilot.mode_name(mode)}")
         except RequestError as exc:
             self.say(f"gcs: {exc}")

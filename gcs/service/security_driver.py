@@ -7,10 +7,14 @@ order, before the next tick:
 
 * a changed graph -> :meth:`FormationLoop.set_topology` (and the vehicles' statuses);
 * ``CommandMode`` -> DO_SET_MODE over the link, off the tick (an isolated vehicle to its failsafe
-  mode; a rejoining one back to GUIDED -- only with ``fleet.reacquire``: without it, a vehicle that
-  fell back to LOITER counts as back only once someone has put it in GUIDED);
+  mode; a rejoining follower or a returning leader back to GUIDED: the schema only asks for GUIDED
+  for a vehicle this ground station was flying, that fell to LOITER by its own GUID_TIMEOUT while
+  its link was down, or that an operator rejoins; ``fleet.reacquire`` governs start-up only, and a
+  vehicle an operator took out of GUIDED is parked, never fought);
 * ``Reset`` -> the vehicle's observers restart from its measured state;
 * ``UseVirtualLeader`` -> the followers are pinned to the reference instead of the leader's estimate;
+* ``ResyncReference`` -> the reference's phase moves to the leader's measured position, the
+  followers are handed back to the leader over the ramp;
 * ``Resynthesize`` -> :func:`synthesize_frftc` on the new interval in a worker thread; the tick keeps the
   last gain, and the new one is installed between ticks only when its status is optimal.
 
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -31,6 +36,7 @@ from gcs.security import (
     CommandMode,
     Decision,
     Reset,
+    ResyncReference,
     Resynthesize,
     SecurityConfig,
     SecuritySchema,
@@ -65,6 +71,12 @@ class SecurityDriver:
             dominance_share=sec.dominance_share, ace_holdoff_s=sec.ace_holdoff_s, arm_after_s=sec.arm_after_s,
             rejoin_after_s=sec.rejoin_after_s, rewire_rule=sec.rewire_rule, dense_topology=sec.dense_topology,
             isolate_mode=int(mode_from_name(sec.isolate_mode)), reacquire_mode=int(PlaneMode.GUIDED),
+            stall_gap_s=cfg.link.link_timeout_s, fleet_silence_s=sec.fleet_silence_s,
+            common_mode_max_s=sec.common_mode_max_s, guid_timeout_s=sec.guid_timeout_s,
+            resume_radius_m=sec.resume_radius_m, restore_after_s=cfg.link.link_recover_s,
+            rejoin_radius_m=sec.rejoin_radius_m, rejoin_settle_s=sec.rejoin_settle_s,
+            ace_window_s=sec.ace_window_s, ace_persist_s=sec.ace_persist_s, mode_grace_s=sec.mode_grace_s,
+            handback_s=sec.handback_s,
         ))
         self.loop = loop
         self.views = views
@@ -75,23 +87,37 @@ class SecurityDriver:
         self._clock = clock
         self._resynth: asyncio.Task[Any] | None = None
         self.decisions: list[Decision] = []
+        # HEARTBEAT arrivals per vehicle (count, service time of the tick that saw it change): the
+        # mode's age, so a mode from before a link loss is not read as the vehicle's mode now
+        self._hb: dict[int, tuple[int, float]] = {}
 
     # ------------------------------------------------------------------------------ per tick
-    def observe(self, snap: TickSnapshot) -> TickObs:
+    def observe(self, snap: TickSnapshot, gap_s: float = 0.0) -> TickObs:
+        """The schema's view of one tick: the link layer's verdict as is (a mode is a fact of its
+        own: ``mode``/``mode_age_s``), ``healthy`` = link up, GUIDED, no failsafe, finite error;
+        ``gap_s``: the service's own gap since its previous tick, s."""
         vehicles = {}
         shares = snap.ace_entries.sum(axis=1).tolist()  # one numpy call, not one per vehicle
+        views, hb, t = self.views, self._hb, snap.t_s
+        guided = int(PlaneMode.GUIDED)
         for i, v in enumerate(snap.vehicles):
+            view = views.get(v.sysid)
+            mode = view.mode if view is not None else None
+            count = view.heartbeats if view is not None else 0
+            seen = hb.get(v.sysid)
+            if seen is None or seen[0] != count:
+                hb[v.sysid] = seen = (count, t)
             up = v.link_up
-            if not self.reacquire and v.mode != "GUIDED":
-                up = False  # not controllable: without reacquire nobody will take it back
+            e = v.error_m
             vehicles[v.sysid] = VehicleObs(
                 sysid=v.sysid, link_up=up, link_age_s=float(min(v.link_age_s, 1e9)),
-                healthy=up and v.mode == "GUIDED" and not v.failsafe, error_m=v.error_m,
-                ace_entry=shares[i])
-        return TickObs(snap.t_s, vehicles, snap.ace)
+                healthy=up and mode == guided and not v.failsafe and math.isfinite(e[0] + e[1]),
+                error_m=e, ace_entry=shares[i], mode=mode,
+                mode_age_s=t - seen[1] if count else 1e9, failsafe=v.failsafe)
+        return TickObs(snap.t_s, vehicles, snap.ace, gap_s=gap_s)
 
-    def tick(self, snap: TickSnapshot) -> tuple[Decision, ...]:
-        decisions = self.schema.tick(self.observe(snap))
+    def tick(self, snap: TickSnapshot, gap_s: float = 0.0) -> tuple[Decision, ...]:
+        decisions = self.schema.tick(self.observe(snap, gap_s))
         for d in decisions:
             self.apply(d, snap.t_s)
         return decisions
@@ -108,13 +134,12 @@ class SecurityDriver:
         for a in d.actions:
             if isinstance(a, Reset):
                 loop.reset_vehicle(a.sysid, self.views, self._clock())
+            elif isinstance(a, ResyncReference):
+                loop.resync_reference(self.views, self._clock(), a.handback_s)
             elif isinstance(a, UseVirtualLeader):
                 loop.ctl.virtual_leader = bool(a.on)
             elif isinstance(a, CommandMode):
-                if a.mode == PlaneMode.GUIDED and not self.reacquire:
-                    log.warning("vehicle %d: not commanding GUIDED (reacquire is off)", a.sysid)
-                else:
-                    self._spawn(self._set_mode(a.sysid, a.mode))
+                self._spawn(self._set_mode(a.sysid, a.mode))
             elif isinstance(a, Resynthesize):
                 self._start_resynthesis(a, t_s)
         self._on_decision(d)
