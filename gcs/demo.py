@@ -187,6 +187,21 @@ def _errors_in(arrays: dict[str, Any], t_lo: float, t_hi: float, cols: list[int]
     return float(np.hypot(e[..., 0], e[..., 1]).max())
 
 
+def _worst_in(arrays: dict[str, Any], t_lo: float, t_hi: float,
+              cols: list[int]) -> tuple[float | None, int | None]:
+    """(time s, UAV index) of the largest error of ``cols`` on [t_lo, t_hi] (None, None: no sample)."""
+    import numpy as np
+
+    t = arrays["t"]
+    sel = np.flatnonzero((t >= t_lo) & (t <= t_hi))
+    if not sel.size:
+        return None, None
+    e = arrays["error"][sel][:, cols, :]
+    mag = np.hypot(e[..., 0], e[..., 1])
+    k, j = np.unravel_index(int(np.argmax(mag)), mag.shape)
+    return float(t[sel[k]]), int(cols[j])
+
+
 def _report(service: Any, args: argparse.Namespace, modes: list[tuple[float, int, str]],
             replies: list[dict[str, Any]], wall_s: float) -> tuple[dict[str, Any], dict[str, Any]]:
     bridge = service.bridge
@@ -211,6 +226,7 @@ def _report(service: Any, args: argparse.Namespace, modes: list[tuple[float, int
     # the rejoin window: from the rejoin's start until the failure drill, UAV 4 converging on its slot
     rj_lo = rejoin["t_s"] if rejoin else args.cut_at + args.cut_for
     hold_rejoin = _errors_in(arrays, rj_lo, args.fail_at, others)
+    worst_t, worst_uav = _worst_in(arrays, rj_lo, args.fail_at, others)
     early_isolation = [e for e in events if e["kind"] == "isolate" and e["t_s"] < args.fail_at]
     latency = drill_loss["latency_s"] if drill_loss else None
     checks: dict[str, dict[str, Any]] = {
@@ -224,6 +240,7 @@ def _report(service: Any, args: argparse.Namespace, modes: list[tuple[float, int
                          "complete_t_s": complete["t_s"] if complete else None},
         "others_hold_during_rejoin": {"ok": hold_rejoin < HOLD_M and not early_isolation,
                                       "max_error_m": hold_rejoin, "bound_m": HOLD_M,
+                                      "worst_at_s": worst_t, "worst_uav": worst_uav,
                                       "isolated_before_failure": [e["sysid"] for e in early_isolation]},
         "uav4_isolated_after_failure": {"ok": isolate is not None,
                                         "t_s": isolate["t_s"] if isolate else None,

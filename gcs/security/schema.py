@@ -194,6 +194,11 @@ class SecuritySchema:
                      if st not in _IN_GRAPH)
 
     @property
+    def t_last_s(self) -> float:
+        """Time of the last tick or command (-inf before the first): a report must not be earlier."""
+        return self._t_last
+
+    @property
     def outage(self) -> tuple[str, float] | None:
         """(source, start time) of the common-mode outage in progress, if any."""
         return None if self._outage is None else self._outage[:2]

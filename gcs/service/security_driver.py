@@ -166,8 +166,9 @@ class SecurityDriver:
             self._finish(self.schema.gain_failed(self._t(), f"status {design.status}"))
 
     def _t(self) -> float:
+        # an operator command may be dated after the last tick: a report must not go back before it
         snap_t = self.loop.last_t_s
-        return snap_t if snap_t is not None else 0.0
+        return max(snap_t if snap_t is not None else 0.0, self.schema.t_last_s)
 
     def _finish(self, d: Decision) -> None:
         self.apply(d, d.t_s)
