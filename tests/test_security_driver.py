@@ -127,7 +127,7 @@ def test_mode_change_parks_without_fighting_and_operator_rejoin_commands_guided(
     assert d.kind is K.OPERATOR_REJOIN and r.modes_cmd == [(3, GUIDED)]
     assert r.loop.status[3] is Status.REJOINING
     # reset from its measurement: the observer now sits on the measured position
-    meas = np.asarray(r.views[3].sample.extrapolated_ne(r.t)) - r.loop.centre_ne  # type: ignore[union-attr]
+    meas = np.asarray(r.views[3].sample.extrapolated_ne(r.t)) - r.loop.centre_ne
     assert np.allclose(r.loop.ctl.out.position(r.loop.ctl.xhat[2]), meas)
     assert not np.allclose(xhat_before, r.loop.ctl.xhat[2])
     # pinned to the leader only: node 2's H row is the pin alone
@@ -167,7 +167,7 @@ def test_leader_loss_flies_the_reference_and_its_return_is_handed_back_without_a
     assert [(d.kind, d.sysid) for d in out] == [(K.LEADER_RESTORED, 1)]
     assert (1, GUIDED) in r.modes_cmd and not r.loop.ctl.virtual_leader and r.loop.ctl.handing_back
     # the reference's phase now sits on the leader
-    lead = np.asarray(r.views[1].sample.extrapolated_ne(r.t)) - r.loop.centre_ne  # type: ignore[union-attr]
+    lead = np.asarray(r.views[1].sample.extrapolated_ne(r.t)) - r.loop.centre_ne
     v = r.loop.ctl.v
     assert abs(math.atan2(lead[1], lead[0]) - math.atan2(v[1], v[0])) < 0.02
     # no step in the followers' setpoints at the hand-back (one tick of motion: ~0.6 m)

@@ -1,0 +1,129 @@
+"""The schema's stall and mode rules live: vehicle-sim + ``gcs serve`` processes on loopback, the
+operator as a MAVLink tool on the ground station's forwarding port (issue 13, items 1 and 2)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from protocol.ardupilot import PlaneMode
+from protocol.mavlink import make_codec, mavlink2
+from tests.live_helpers import Proc, start_fleet, start_gcs
+
+pytestmark = pytest.mark.slow
+
+STARTED = re.compile(r"^gcs: formation started")
+GUIDED, LOITER = int(PlaneMode.GUIDED), int(PlaneMode.LOITER)
+
+
+class Tool:
+    """A MAVLink tool on the forwarding port: reads the forwarded telemetry, sends commands back."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = int(self.sock.getsockname()[1])
+        self.codec = make_codec(250, 190)
+        self.codec.robust_parsing = True
+        self.gcs: tuple[str, int] | None = None
+        self.mode: dict[int, int] = {}
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            self.gcs = (addr[0], addr[1])
+            for msg in self.codec.parse_buffer(data) or []:
+                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                    self.mode[msg.get_srcSystem()] = int(msg.custom_mode)
+
+    def set_mode(self, sysid: int, mode: int) -> None:
+        assert self.gcs is not None, "nothing forwarded yet"
+        frame = mavlink2.MAVLink_command_long_message(
+            sysid, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode,
+            0, 0, 0, 0, 0).pack(self.codec)
+        self.sock.sendto(frame, self.gcs)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    tool = Tool()
+    log = tmp_path / "events.jsonl"
+    cfg = tmp_path / "serve.toml"
+    cfg.write_text(f"formation_id = 'stall{os.getpid()}'\n[security]\nevent_log = '{log}'\n"
+                   "[status]\ninterval_s = 1.0\n[bus]\nenabled = false\n")
+    gcs, port = start_gcs("--config", str(cfg), "--listen", "127.0.0.1:0", "--forward",
+                          f"127.0.0.1:{tool.port}", "--no-tlog")
+    fleet, _, _ = start_fleet("--count", "5", "--base-port", "0", "--out", f"127.0.0.1:{port}")
+    procs: list[Proc] = [gcs, fleet]
+    try:
+        gcs.wait_line(STARTED, 30.0)
+        yield {"gcs": gcs, "tool": tool, "log": log}
+    finally:
+        for p in reversed(procs):
+            p.kill()
+        tool.close()
+
+
+def events(log: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in log.read_text().splitlines()]
+
+
+def decisions(log: Path) -> list[tuple[str, int | None]]:
+    skip = {"service_started", "service_stopped", "bus_connected", "vehicle_acquired", "vehicle_lost"}
+    return [(e["kind"], e.get("sysid")) for e in events(log) if e["kind"] not in skip]
+
+
+def test_a_sigstop_of_gcs_serve_is_one_common_mode_outage_and_nobody_is_lost(rig: dict[str, Any]) -> None:
+    gcs, tool, log = rig["gcs"], rig["tool"], rig["log"]
+    tool.pump(3.0)
+    assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode
+    # a loaded machine can stall the service by itself at start-up: judge what the SIGSTOP does
+    before = len(events(log))
+    os.kill(gcs.proc.pid, signal.SIGSTOP)
+    time.sleep(0.6)
+    os.kill(gcs.proc.pid, signal.SIGCONT)
+    tool.mode.clear()
+    tool.pump(4.0)
+    new = events(log)[before:]
+    ds = [(e["kind"], e.get("sysid")) for e in new if e["kind"] != "vehicle_lost"]
+    print("decisions after a 0.6 s SIGSTOP:", ds, [e.get("detail") for e in new
+                                                    if e["kind"] == "common_mode_outage"])
+    assert ds == [("common_mode_outage", None)], (ds, gcs.text())
+    (ev,) = [e for e in new if e["kind"] == "common_mode_outage"]
+    assert ev["detail"]["source"] == "gcs" and 0.5 <= ev["detail"]["length_s"] <= 1.5, ev
+    assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode  # everyone still in GUIDED
+    # the followers hold their slots after the stall
+    errs = [float(m.group(1)) for ln in gcs.out if (m := re.search(r"worst error ([\d.]+) m", ln))]
+    assert errs and errs[-1] < 5.0, gcs.text()
+
+
+def test_an_operator_mode_change_is_a_mode_change_never_a_lost_link(rig: dict[str, Any]) -> None:
+    gcs, tool, log = rig["gcs"], rig["tool"], rig["log"]
+    tool.pump(2.0)
+    tool.set_mode(3, LOITER)
+    m = gcs.wait_line(r"^gcs t=[\d.]+s: mode_change: follower 3 .*LOITER", 10.0)
+    assert "not commanded by this ground station" in m.string
+    tool.pump(4.0)
+    assert tool.mode.get(3) == LOITER  # not fought: nobody put it back
+    ds = [d for d in decisions(log) if d[0] != "common_mode_outage"]  # a loaded machine may stall
+    assert ds == [("mode_change", 3)], ds
+    (ev,) = [e for e in events(log) if e["kind"] == "mode_change"]
+    assert ev["detail"]["mode_name"] == "LOITER" and 3 in ev["after"]["isolated"]
+    assert not [ln for ln in gcs.out if "link_lost" in ln or "link lost" in ln], gcs.text()
