@@ -17,7 +17,7 @@ import pytest
 
 from protocol.ardupilot import PlaneMode
 from protocol.mavlink import make_codec, mavlink2
-from tests.live_helpers import Proc, start_fleet, start_gcs
+from tests.live_helpers import Proc, control, start_fleet, start_gcs
 
 pytestmark = pytest.mark.slow
 
@@ -70,11 +70,12 @@ def rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
                    "[status]\ninterval_s = 1.0\n[bus]\nenabled = false\n")
     gcs, port = start_gcs("--config", str(cfg), "--listen", "127.0.0.1:0", "--forward",
                           f"127.0.0.1:{tool.port}", "--no-tlog")
-    fleet, _, _ = start_fleet("--count", "5", "--base-port", "0", "--out", f"127.0.0.1:{port}")
+    fleet, _, ctl = start_fleet("--count", "5", "--base-port", "0", "--out", f"127.0.0.1:{port}",
+                                "--control-port", "0")
     procs: list[Proc] = [gcs, fleet]
     try:
         gcs.wait_line(STARTED, 30.0)
-        yield {"gcs": gcs, "tool": tool, "log": log}
+        yield {"gcs": gcs, "tool": tool, "log": log, "ctl": ctl}
     finally:
         for p in reversed(procs):
             p.kill()
@@ -127,3 +128,24 @@ def test_an_operator_mode_change_is_a_mode_change_never_a_lost_link(rig: dict[st
     (ev,) = [e for e in events(log) if e["kind"] == "mode_change"]
     assert ev["detail"]["mode_name"] == "LOITER" and 3 in ev["after"]["isolated"]
     assert not [ln for ln in gcs.out if "link_lost" in ln or "link lost" in ln], gcs.text()
+
+
+def test_a_5_s_leader_cut_ends_with_everyone_in_guided_and_in_formation(rig: dict[str, Any]) -> None:
+    """The leader falls to LOITER by its GUID_TIMEOUT during a 5 s cut; back, it is commanded to
+    GUIDED, the reference re-synchronised, the followers handed back: all five in GUIDED and every
+    vehicle within 5 m of its slot 35 s after the cut (the issue's bound is 60 s)."""
+    gcs, tool, log = rig["gcs"], rig["tool"], rig["log"]
+    tool.pump(2.0)
+    assert control(rig["ctl"], "cut 1").startswith("ok")
+    tool.pump(5.0)
+    assert control(rig["ctl"], "restore 1").startswith("ok")
+    gcs.wait_line(r"^gcs t=[\d.]+s: leader_restored", 15.0)
+    tool.mode.clear()
+    tool.pump(28.0)
+    ds = [d for d in decisions(log) if d[0] != "common_mode_outage"]
+    assert ds == [("leader_lost", 1), ("leader_restored", 1)], ds
+    assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode
+    worst = [ln for ln in gcs.out if "worst error" in ln][-1]  # over all five, leader included
+    print("after a 5 s leader cut:", worst)
+    m = re.search(r"worst error ([\d.]+) m", worst)
+    assert m is not None and float(m.group(1)) < 5.0, gcs.text()
