@@ -62,7 +62,9 @@ def link_cut_to_topology(cuts: int = CUTS) -> dict[str, Any]:
                 vl = _of(log, "vehicle_lost", 5)[i]
                 latencies.append(lost["t_s"] - vl["detail"]["last_frame_s"])
                 control(ctl, "restore 5")
-                _wait(lambda n=i: _of(log, "rejoin", 5)[n:], 10.0, "rejoin")
+                # a short cut resumes at once (link_restored); a flapping one rejoins staged (rejoin)
+                _wait(lambda n=i: (_of(log, "rejoin", 5) + _of(log, "link_restored", 5))[n:], 10.0,
+                      "rejoin or link_restored")
                 time.sleep(0.5)
         finally:
             for p in reversed(procs):
