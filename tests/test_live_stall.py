@@ -4,10 +4,12 @@ operator as a MAVLink tool on the ground station's forwarding port (issue 13, it
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
 import socket
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -37,18 +39,48 @@ class Tool:
         self.codec.robust_parsing = True
         self.gcs: tuple[str, int] | None = None
         self.mode: dict[int, int] = {}
+        self.pos: list[tuple[float, int, float, float, float, float]] = []  # (rx s, sysid, n, e, vn, ve)
 
-    def pump(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(65535)
-            except TimeoutError:
+            except (TimeoutError, OSError):
                 continue
             self.gcs = (addr[0], addr[1])
             for msg in self.codec.parse_buffer(data) or []:
-                if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                kind = msg.get_type()
+                if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                     self.mode[msg.get_srcSystem()] = int(msg.custom_mode)
+                elif kind == "LOCAL_POSITION_NED":
+                    self.pos.append((time.monotonic(), msg.get_srcSystem(), msg.x, msg.y, msg.vx, msg.vy))
+
+    @staticmethod
+    def pump(seconds: float) -> None:
+        """Let the reader thread collect for ``seconds``."""
+        time.sleep(seconds)
+
+    def worst_follower_error(self, since: float, spacing_m: float = 10.0) -> float:
+        """Largest |p_k - p_leader - h_k| (m) over the positions received since ``since`` (monotonic),
+        each follower's last sample moved along its velocity to the leader sample's arrival time."""
+        last: dict[int, tuple[float, float, float, float, float]] = {}
+        worst = 0.0
+        for rx, sid, n, e, vn, ve in self.pos:
+            last[sid] = (rx, n, e, vn, ve)
+            if sid != 1 or rx < since:
+                continue
+            for k in range(2, 6):
+                f = last.get(k)
+                if f is None or rx - f[0] > 0.1:
+                    continue
+                dt = rx - f[0]
+                h = spacing_m * (k - 1)
+                worst = max(worst, math.hypot(f[1] + f[3] * dt - n - h, f[2] + f[4] * dt - e - h))
+        return worst
 
     def set_mode(self, sysid: int, mode: int) -> None:
         assert self.gcs is not None, "nothing forwarded yet"
@@ -58,12 +90,15 @@ class Tool:
         self.sock.sendto(frame, self.gcs)
 
     def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
         self.sock.close()
 
 
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
     tool = Tool()
+    probe = Tool()  # the fleet's own telemetry, straight from vehicle-sim (not through the service)
     log = tmp_path / "events.jsonl"
     cfg = tmp_path / "serve.toml"
     cfg.write_text(f"formation_id = 'stall{os.getpid()}'\n[security]\nevent_log = '{log}'\n"
@@ -71,15 +106,16 @@ def rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
     gcs, port = start_gcs("--config", str(cfg), "--listen", "127.0.0.1:0", "--forward",
                           f"127.0.0.1:{tool.port}", "--no-tlog")
     fleet, _, ctl = start_fleet("--count", "5", "--base-port", "0", "--out", f"127.0.0.1:{port}",
-                                "--control-port", "0")
+                                "--out", f"127.0.0.1:{probe.port}", "--control-port", "0")
     procs: list[Proc] = [gcs, fleet]
     try:
         gcs.wait_line(STARTED, 30.0)
-        yield {"gcs": gcs, "tool": tool, "log": log, "ctl": ctl}
+        yield {"gcs": gcs, "tool": tool, "log": log, "ctl": ctl, "probe": probe, "fleet": fleet}
     finally:
         for p in reversed(procs):
             p.kill()
         tool.close()
+        probe.close()
 
 
 def events(log: Path) -> list[dict[str, Any]]:
@@ -97,6 +133,7 @@ def test_a_sigstop_of_gcs_serve_is_one_common_mode_outage_and_nobody_is_lost(rig
     assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode
     # a loaded machine can stall the service by itself at start-up: judge what the SIGSTOP does
     before = len(events(log))
+    t_stop = time.monotonic()
     os.kill(gcs.proc.pid, signal.SIGSTOP)
     time.sleep(0.6)
     os.kill(gcs.proc.pid, signal.SIGCONT)
@@ -110,9 +147,10 @@ def test_a_sigstop_of_gcs_serve_is_one_common_mode_outage_and_nobody_is_lost(rig
     (ev,) = [e for e in new if e["kind"] == "common_mode_outage"]
     assert ev["detail"]["source"] == "gcs" and 0.5 <= ev["detail"]["length_s"] <= 1.5, ev
     assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode  # everyone still in GUIDED
-    # the followers hold their slots after the stall
-    errs = [float(m.group(1)) for ln in gcs.out if (m := re.search(r"worst error ([\d.]+) m", ln))]
-    assert errs and errs[-1] < 5.0, gcs.text()
+    # the followers hold their slots throughout (measured on the fleet's own telemetry)
+    worst = rig["probe"].worst_follower_error(t_stop)
+    print(f"worst follower error from the SIGSTOP on: {worst:.2f} m")
+    assert worst < 5.0
 
 
 def test_an_operator_mode_change_is_a_mode_change_never_a_lost_link(rig: dict[str, Any]) -> None:
@@ -149,3 +187,25 @@ def test_a_5_s_leader_cut_ends_with_everyone_in_guided_and_in_formation(rig: dic
     print("after a 5 s leader cut:", worst)
     m = re.search(r"worst error ([\d.]+) m", worst)
     assert m is not None and float(m.group(1)) < 5.0, gcs.text()
+
+
+def test_a_sigstop_of_the_fleet_is_one_common_mode_outage_and_the_formation_holds(
+        rig: dict[str, Any]) -> None:
+    gcs, tool, log, fleet = rig["gcs"], rig["tool"], rig["log"], rig["fleet"]
+    tool.pump(3.0)
+    before = len(events(log))
+    t_stop = time.monotonic()
+    os.kill(fleet.proc.pid, signal.SIGSTOP)
+    time.sleep(0.6)
+    os.kill(fleet.proc.pid, signal.SIGCONT)
+    tool.mode.clear()
+    tool.pump(5.0)
+    new = events(log)[before:]
+    ds = [(e["kind"], e.get("sysid")) for e in new if e["kind"] != "vehicle_lost"]
+    outages = [e["detail"] for e in new if e["kind"] == "common_mode_outage"]
+    worst = rig["probe"].worst_follower_error(t_stop)
+    print(f"fleet SIGSTOP 0.6 s: {ds} {outages}; worst follower error {worst:.2f} m")
+    assert ds == [("common_mode_outage", None)], (ds, gcs.text())
+    assert outages[0]["source"] == "fleet" and 0.3 <= outages[0]["length_s"] <= 1.5, outages
+    assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode
+    assert worst < 5.0

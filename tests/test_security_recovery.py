@@ -132,7 +132,8 @@ def test_a_stall_of_the_fleet_is_one_outage_and_independent_losses_still_rewire(
     assert kinds(ds) == [("common_mode_outage", None)]
     d = ds[0]
     assert d.detail["source"] == "fleet" and d.detail["length_s"] == pytest.approx(0.6, abs=0.05)
-    assert d.actions == (ResyncReference(0.0),)  # the frozen leader gets the reference back
+    # observers restart from the measurements, the frozen leader gets the reference back
+    assert d.actions == (*(Reset(x) for x in IDS), ResyncReference(0.0))
     # one follower alone: an independent loss, rewired as before
     f.cut = {4}
     ds = fly(s, f, 4.6)

@@ -365,10 +365,16 @@ class SecuritySchema:
         else:
             reason = (f"common-mode outage ({source}): {what}; over after {length:.2f} s: graph and "
                       "setpoints held, no topology decision")
-        # a stalled fleet froze its leader while the reference ran on: put the reference back on it
-        actions: tuple[Action, ...] = (
-            (ResyncReference(0.0),) if source == "fleet" and not fallback and not self._virtual_leader
-            else ())
+        # a stalled fleet froze while the observers and reference models predicted on with the last
+        # input (measured: the far follower drifted 5 m over the next 4 s): restart them from the
+        # measurements, and put the reference back on the leader
+        actions: tuple[Action, ...] = ()
+        if source == "fleet" and not fallback:
+            flown = [s for k, s in enumerate(self._followers) if self._status[k] in _IN_GRAPH]
+            actions = tuple(Reset(s) for s in ((cfg.leader_sysid, *flown) if not self._virtual_leader
+                                               else flown))
+            if not self._virtual_leader:
+                actions = (*actions, ResyncReference(0.0))
         return self._note(t, _K.COMMON_MODE_OUTAGE, None, reason, actions, change=True,
                           detail={"source": source, "length_s": round(length, 4), "fallback": fallback,
                                   "vehicles": len(members)})
