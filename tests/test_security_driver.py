@@ -213,3 +213,35 @@ def test_resynthesis_is_installed_only_when_optimal(warm: None, monkeypatch: pyt
         assert r.loop.design is design and r.loop.ctl.law is law
 
     asyncio.run(main())
+
+
+def test_a_rejoin_from_150_m_off_drags_no_neighbour_more_than_2_m(warm: None) -> None:
+    """Follower 5 comes back loitering 150 m off its slot: its staged rejoin (pinned to the leader
+    only) converges it without moving the others' setpoints (ideal fleet: their error is the drag)."""
+    r = Rig()
+    r.step(1.0)
+    r.cut.add(5)
+    ds = r.step(5.0)
+    assert [(d.kind, d.sysid) for d in ds] == [(K.LINK_LOST, 5)]
+    smp = r.views[5].sample
+    assert smp is not None
+    r.cut.discard(5)
+    r.frozen.add(5)
+    r.views[5].mode = LOITER
+    r._hear(5, (smp.pos_ned_m[0] - 150.0, smp.pos_ned_m[1]), smp.vel_ned_mps[:2], heartbeat=True)
+    drag = 0.0
+    kinds: list[Any] = []
+    for _ in range(round(40.0 / DT)):
+        ds = r.step(DT)
+        kinds += [(d.kind, d.sysid) for d in ds]
+        if (5, GUIDED) in r.modes_cmd and 5 in r.frozen:
+            r.views[5].mode = GUIDED  # the command took: it flies its setpoints again
+            r.frozen.discard(5)
+        drag = max(drag, *(r.err(s) for s in (2, 3, 4)))
+        if (K.REJOIN_COMPLETE, 5) in kinds:
+            break
+    assert kinds[:1] == [(K.REJOIN, 5)] and (K.REJOIN_COMPLETE, 5) in kinds, kinds
+    print(f"rejoin from 150 m: neighbours' worst error {drag:.3f} m")
+    # the issue's bound is 2 m live; in an ideal fleet a pin-only rejoin leaves the neighbours' setpoints
+    # untouched (measured 0.001 m; with the rejoining node's edges at once: 0.62 m)
+    assert drag < 0.05
