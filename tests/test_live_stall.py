@@ -95,27 +95,44 @@ class Tool:
         self.sock.close()
 
 
-@pytest.fixture
-def rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
+def _start(tmp_path: Path, bus_endpoint: str | None = None) -> Iterator[dict[str, Any]]:
     tool = Tool()
     probe = Tool()  # the fleet's own telemetry, straight from vehicle-sim (not through the service)
     log = tmp_path / "events.jsonl"
     cfg = tmp_path / "serve.toml"
-    cfg.write_text(f"formation_id = 'stall{os.getpid()}'\n[security]\nevent_log = '{log}'\n"
-                   "[status]\ninterval_s = 1.0\n[bus]\nenabled = false\n")
+    fid = f"stall{os.getpid()}"
+    bus = f"listen = ['{bus_endpoint}']" if bus_endpoint else "enabled = false"
+    cfg.write_text(f"formation_id = '{fid}'\n[security]\nevent_log = '{log}'\n"
+                   f"[status]\ninterval_s = 1.0\n[bus]\n{bus}\n")
     gcs, port = start_gcs("--config", str(cfg), "--listen", "127.0.0.1:0", "--forward",
                           f"127.0.0.1:{tool.port}", "--no-tlog")
-    fleet, _, ctl = start_fleet("--count", "5", "--base-port", "0", "--out", f"127.0.0.1:{port}",
-                                "--out", f"127.0.0.1:{probe.port}", "--control-port", "0")
-    procs: list[Proc] = [gcs, fleet]
+    procs: list[Proc] = [gcs]
     try:
+        fleet, _, ctl = start_fleet("--count", "5", "--base-port", "0", "--out", f"127.0.0.1:{port}",
+                                    "--out", f"127.0.0.1:{probe.port}", "--control-port", "0")
+        procs.append(fleet)
         gcs.wait_line(STARTED, 30.0)
-        yield {"gcs": gcs, "tool": tool, "log": log, "ctl": ctl, "probe": probe, "fleet": fleet}
+        yield {"gcs": gcs, "tool": tool, "log": log, "ctl": ctl, "probe": probe, "fleet": fleet, "fid": fid}
     finally:
         for p in reversed(procs):
             p.kill()
         tool.close()
         probe.close()
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    yield from _start(tmp_path)
+
+
+@pytest.fixture
+def bus_rig(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    from tests.bus_support import endpoint, free_port
+
+    ep = endpoint(free_port())
+    for r in _start(tmp_path, ep):
+        r["endpoint"] = ep
+        yield r
 
 
 def events(log: Path) -> list[dict[str, Any]]:
@@ -208,4 +225,34 @@ def test_a_sigstop_of_the_fleet_is_one_common_mode_outage_and_the_formation_hold
     assert ds == [("common_mode_outage", None)], (ds, gcs.text())
     assert outages[0]["source"] == "fleet" and 0.3 <= outages[0]["length_s"] <= 1.5, outages
     assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode
+    assert worst < 5.0
+
+
+def test_gcs_cmd_isolate_then_rejoin_brings_the_vehicle_back_in_guided_within_5_m(
+        bus_rig: dict[str, Any]) -> None:
+    """The README's ``gcs cmd isolate 3; gcs cmd rejoin 3``: the isolation's LOITER is no lost link,
+    the rejoin is accepted (its link is up), commands GUIDED, and the staged rejoin completes."""
+    from gcs.bus.client import send_command
+    from protocol.commands import IsolateCmd, RejoinCmd
+
+    gcs, tool, log, r = bus_rig["gcs"], bus_rig["tool"], bus_rig["log"], bus_rig
+
+    def cmd(c: Any) -> None:  # what `gcs cmd` sends, in this process (no interpreter start-up per command)
+        reply = send_command(c, formation_id=r["fid"], connect=r["endpoint"], timeout_s=10.0)
+        assert reply.ok, (reply.error, gcs.text())
+
+    tool.pump(1.0)
+    cmd(IsolateCmd(sysid=3))
+    tool.pump(3.0)
+    assert tool.mode.get(3) == LOITER
+    cmd(RejoinCmd(sysid=3))
+    gcs.wait_line(r"^gcs t=[\d.]+s: rejoin_complete: follower 3", 45.0)
+    tool.mode.clear()
+    t_done = time.monotonic()
+    tool.pump(3.0)
+    ds = [d for d in decisions(log) if d[0] not in ("common_mode_outage", "command_applied")]
+    assert ds == [("operator_isolate", 3), ("operator_rejoin", 3), ("rejoin_complete", 3)], ds
+    assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode
+    worst = r["probe"].worst_follower_error(t_done)
+    print(f"isolate + rejoin: worst follower error after the rejoin completed {worst:.2f} m")
     assert worst < 5.0
