@@ -276,3 +276,27 @@ def test_the_position_stream_is_requested_again_when_it_stops_while_the_link_liv
     asked.clear()
     svc._keep_streams(20.0)
     assert 2 not in asked
+
+
+def test_the_published_topology_lists_the_lost_and_the_parked(warm: None) -> None:
+    """The bus's topology message names the lost followers and, as isolated, the isolated and parked
+    ones (the schema's Status values are lower case)."""
+    from types import SimpleNamespace
+
+    from gcs.service.bus_bridge import BusBridge
+
+    r = Rig()
+    r.step(0.5)
+    r.cut.add(4)
+    r.views[3].mode = LOITER
+    r.views[3].heartbeats += 1
+    r.frozen.add(3)
+    r.step(0.5)
+    r.driver.isolate(r.t, 5)
+    assert [r.driver.schema.status(s) for s in (3, 4, 5)] == [Status.PARKED, Status.LOST, Status.ISOLATED]
+    sent: list[Any] = []
+    bus = SimpleNamespace(publish_topology=sent.append)
+    svc = SimpleNamespace(cfg=build_serve_config({}), security=r.driver, loop=r.loop)
+    BusBridge(svc, bus, None, wall_clock=lambda: 0.0).publish_topology(r.t)  # type: ignore[arg-type]
+    (msg,) = sent
+    assert msg.lost == [4] and msg.isolated == [3, 5]

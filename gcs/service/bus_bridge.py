@@ -216,8 +216,8 @@ class BusBridge:
         top = svc.loop.topology
         if sec is not None:
             s = sec.schema
-            lost = [f for f in followers if s.status(f).value == "LOST"]
-            iso = [f for f in followers if s.status(f).value == "ISOLATED"]
+            lost = [f for f in followers if s.status(f).value == "lost"]  # Status values are lower case
+            iso = [f for f in followers if s.status(f).value in ("isolated", "parked")]
             eig, interval, covered = s.eigenvalues, s.interval, s.covered
         else:
             from gcs.security import covered as covers
