@@ -100,7 +100,7 @@ BAD: list[tuple[str, Callable[[SecuritySchema], object], str]] = [
     ("isolate twice", lambda s: s.isolate(2.0, 5), "already isolated"),
     ("rejoin active", lambda s: s.rejoin(2.0, 2), "already active"),
     ("rejoin link down", lambda s: s.rejoin(2.0, 3), "link is down"),
-    ("rejoin leader", lambda s: s.rejoin(2.0, 1), "is the leader"),
+    ("rejoin leader in formation", lambda s: s.rejoin(2.0, 1), "the leader 1 is in the formation already"),
     ("rejoin str", lambda s: s.rejoin(2.0, "4"), "'4' is not a follower"),  # type: ignore[arg-type]
     ("gain lo > hi", lambda s: s.gain_updated(2.0, 3.0, 1.0), "0 < lam_lo <= lam_hi"),
     ("gain lo <= 0", lambda s: s.gain_updated(2.0, 0.0, 1.0), "0 < lam_lo <= lam_hi"),

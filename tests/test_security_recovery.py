@@ -20,6 +20,7 @@ from gcs.security import (
     DecisionKind,
     Reset,
     ResyncReference,
+    SecurityCommandError,
     SecurityConfig,
     SecurityConfigError,
     SecuritySchema,
@@ -319,3 +320,30 @@ def test_decision_reasons_after_a_stall_do_not_quote_a_fresh_last_message() -> N
         m = [float(x) for x in re.findall(r"last valid message ([\d.]+) s ago", d.reason)]
         assert all(x > 1.0 for x in m), d.reason
     assert math.isfinite(ds[0].detail["length_s"])  # type: ignore[arg-type]
+
+
+def test_a_rejoining_follower_that_does_not_converge_is_isolated_after_rejoin_timeout() -> None:
+    s, f = make(rejoin_timeout_s=20.0), Fleet()
+    fly(s, f, 2.0)
+    f.cut = {4}
+    fly(s, f, 8.0)
+    f.cut = set()
+    f.error[4] = (80.0, 0.0)  # never comes near its slot (actuators failed while it was away)
+    ds = fly(s, f, 40.0)
+    assert kinds(ds) == [("rejoin", 4), ("isolate", 4)]
+    assert ds[1].t_s - ds[0].t_s == pytest.approx(20.0, abs=0.05) and "not converging" in ds[1].reason
+    assert ds[1].actions == (CommandMode(4, LOITER),) and s.status(4) is Status.ISOLATED
+
+
+def test_an_operator_rejoin_of_a_parked_leader_commands_guided_and_restores_it() -> None:
+    s, f = make(), Fleet()
+    fly(s, f, 2.0)
+    f.mode[1] = LOITER
+    f.hb[1] = f.t
+    assert kinds(fly(s, f, 3.0)) == [("mode_change", 1)]
+    d = s.rejoin(f.t, 1)
+    assert d.kind is K.LEADER_RESTORED and d.actions[0] == CommandMode(1, GUIDED) and not s.virtual_leader
+    f.hb[1] = f.t  # still LOITER inside the grace after our command: not a new mode change
+    assert fly(s, f, 4.0) == []
+    with pytest.raises(SecurityCommandError, match="in the formation already"):
+        s.rejoin(f.t, 1)

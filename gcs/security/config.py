@@ -59,7 +59,8 @@ class SecurityConfig:
     back in GUIDED within this of its slot resumes at once (``link_restored``) once its link has
     been up for ``restore_after_s``. ``rejoin_radius_m`` /
     ``rejoin_settle_s``: a REJOINING follower joins the graph once within the radius for the settle
-    time. ``ace_window_s``: the ACE window; a follower is out of the ACE rule for that long after it
+    time; one still rejoining after ``rejoin_timeout_s`` is not converging and is isolated.
+    ``ace_window_s``: the ACE window; a follower is out of the ACE rule for that long after it
     completed a rejoin or was reset (its entries hold the transient). ``ace_persist_s``: the ACE must
     stay over the threshold this long before the rule acts. ``mode_grace_s``: after we command a
     mode, another mode is not a mode change for this long. ``handback_s``: the followers' ramp from
@@ -89,6 +90,7 @@ class SecurityConfig:
     restore_after_s: float = 0.1
     rejoin_radius_m: float = 3.0
     rejoin_settle_s: float = 1.0
+    rejoin_timeout_s: float = 120.0
     ace_window_s: float = 5.0
     ace_persist_s: float = 1.0
     mode_grace_s: float = 3.0
@@ -151,7 +153,7 @@ class SecurityConfig:
                         ("dominance_share", share), ("resynth_margin", margin)):
             set_(self, name, v)
         for name in ("ace_holdoff_s", "arm_after_s", "rejoin_after_s", "rejoin_settle_s", "ace_window_s",
-                     "restore_after_s",
+                     "restore_after_s", "rejoin_timeout_s",
                      "ace_persist_s", "mode_grace_s", "handback_s"):
             set_(self, name, _finite(name, getattr(self, name), lo=0.0))
         for name in ("stall_gap_s", "fleet_silence_s", "common_mode_max_s", "guid_timeout_s",

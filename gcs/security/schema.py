@@ -23,7 +23,8 @@ Rules, evaluated in this order within a tick (each one documented on its method)
    ``resume_radius_m`` -> ``link_restored`` (ACTIVE at once, no mode command); otherwise, link up
    for ``rejoin_after_s`` -> ``rejoin`` (REJOINING: ``CommandMode(reacquire_mode)``, ``Reset``,
    pinned to the leader only, no neighbour hears it) and, once within ``rejoin_radius_m`` for
-   ``rejoin_settle_s`` -> ``rejoin_complete`` (ACTIVE, back in the graph). Several in one tick: one
+   ``rejoin_settle_s`` -> ``rejoin_complete`` (ACTIVE, back in the graph); still not there after
+   ``rejoin_timeout_s`` -> ``isolate`` (not converging). Several in one tick: one
    decision each, in ascending follower order (each one's ``after`` is the next one's ``before``).
 3. ACE (only when no decision was made this tick, ``arm_after_s`` after the first call,
    ``ace_holdoff_s`` after the last change, and the ACE over the threshold for ``ace_persist_s``):
@@ -278,6 +279,8 @@ class SecuritySchema:
             elif st is Status.REJOINING:
                 if self._left_guided(t, k, o):
                     decide.append((k, _K.MODE_CHANGE))
+                elif t - self._rejoin_at[k] > cfg.rejoin_timeout_s:
+                    decide.append((k, _K.ISOLATE))  # not converging: a fault, not a recovery
                 elif o.healthy and math.hypot(*o.error_m) <= cfg.rejoin_radius_m:
                     near = self._near_since[k]
                     if near is None:
@@ -306,6 +309,8 @@ class SecuritySchema:
             elif kind is _K.LINK_RESTORED:
                 assert o is not None
                 out.append(self._link_restored(t, k, o))
+            elif kind is _K.ISOLATE:
+                out.append(self._rejoin_timeout(t, k))
             else:
                 out.append(self._rejoin(t, k))
         if out or self._ace is None or ace <= cfg.ace_threshold:
@@ -451,13 +456,18 @@ class SecuritySchema:
         if self._leader_why == "parked":
             if not (fresh and guided):
                 return None
-            why = "back in GUIDED (not by this ground station)"
-            cmd_mode: tuple[Action, ...] = ()
-        else:
-            if t - self._leader_up_since < cfg.rejoin_after_s:
-                return None
-            why = (f"link up for {t - self._leader_up_since:.2f} s (>= rejoin_after_s "
-                   f"{cfg.rejoin_after_s:g}); commanded to GUIDED")
+            return self._restore_leader(t, "back in GUIDED (not by this ground station)", command=False)
+        if t - self._leader_up_since < cfg.rejoin_after_s:
+            return None
+        return self._restore_leader(
+            t, f"link up for {t - self._leader_up_since:.2f} s (>= rejoin_after_s {cfg.rejoin_after_s:g}); "
+            "commanded to GUIDED", command=True)
+
+    def _restore_leader(self, t: float, why: str, command: bool) -> Decision:
+        cfg = self.config
+        sid = cfg.leader_sysid
+        cmd_mode: tuple[Action, ...] = ()
+        if command:
             cmd_mode = (CommandMode(sid, cfg.reacquire_mode),)
             self._commanded[sid] = (cfg.reacquire_mode, t)
         self._virtual_leader, self._leader_why = False, None
@@ -542,6 +552,20 @@ class SecuritySchema:
         self._rejoin_at[k] = t
         self._commanded[sid] = (self.config.reacquire_mode, t)
         return self._regraph(t, kind, sid, reason, (CommandMode(sid, self.config.reacquire_mode), Reset(sid)))
+
+    def _rejoin_timeout(self, t: float, k: int) -> Decision:
+        """A REJOINING follower still not near its slot after ``rejoin_timeout_s``: it is not
+        converging (a fault, not a recovery): ISOLATED, commanded to ``isolate_mode``."""
+        cfg = self.config
+        sid = self._followers[k]
+        self._status[k] = Status.ISOLATED
+        self._commanded[sid] = (cfg.isolate_mode, t)
+        return self._regraph(
+            t, _K.ISOLATE, sid,
+            f"follower {sid} (node {k + 1}): rejoining for {t - self._rejoin_at[k]:.1f} s without coming "
+            f"within {cfg.rejoin_radius_m:g} m of its slot (> rejoin_timeout_s {cfg.rejoin_timeout_s:g}): "
+            f"not converging; isolated, commanded to mode {cfg.isolate_mode}",
+            (CommandMode(sid, cfg.isolate_mode),))
 
     def _rejoin_complete(self, t: float, k: int) -> Decision:
         """A REJOINING follower has been within ``rejoin_radius_m`` for ``rejoin_settle_s``: ACTIVE,
@@ -643,6 +667,8 @@ class SecuritySchema:
         must be up (whatever its mode: this is the operator taking it back). Carries
         ``CommandMode(reacquire_mode)`` and ``Reset`` and starts a staged rejoin (REJOINING)."""
         t = self._check_time(t_s)
+        if sysid == self.config.leader_sysid and not isinstance(sysid, bool):
+            return self._operator_leader_back(t)
         k = self._follower_index(sysid, "rejoin")
         st = self._status[k]
         if st is Status.ACTIVE or st is Status.REJOINING:
@@ -656,6 +682,18 @@ class SecuritySchema:
             t, k, _K.OPERATOR_REJOIN,
             f"operator: rejoin follower {sysid} (node {k + 1}, was {st.value}), commanded to GUIDED; "
             f"staged: pinned to the leader only until within {self.config.rejoin_radius_m:g} m of its slot")
+
+    def _operator_leader_back(self, t: float) -> Decision:
+        """Operator ``rejoin`` of the leader while the followers fly the reference (it was lost, or
+        left GUIDED): its link must be up; ``leader_restored`` at once, GUIDED commanded."""
+        sid = self.config.leader_sysid
+        if not self._virtual_leader:
+            raise SecurityCommandError(f"rejoin: the leader {sid} is in the formation already")
+        if self._leader_up_since is None:
+            raise SecurityCommandError(
+                f"rejoin: the leader {sid}'s link is down; it can rejoin once it is back")
+        self._commit_time(t)
+        return self._restore_leader(t, "operator: rejoin; commanded to GUIDED", command=True)
 
     # ------------------------------------------------------------------------------- gain reports
     def gain_updated(self, t_s: float, lam_lo: float, lam_hi: float) -> Decision:

@@ -173,6 +173,8 @@ class SecuritySection(BaseModel):
     rejoin_radius_m: float = Field(3.0, gt=0.0, le=1000.0, description="a rejoining follower joins the "
                                    "graph once within this of its slot, m")
     rejoin_settle_s: float = Field(1.0, ge=0.0, le=600.0, description="... for this long, s")
+    rejoin_timeout_s: float = Field(120.0, gt=0.0, le=3600.0, description="a rejoining vehicle not near its "
+                                    "slot after this long is not converging: isolated, s")
     fleet_silence_s: float = Field(0.1, gt=0.0, le=60.0, description="a link lost while every link was "
                                    "silent this long is a fleet stall (one common-mode outage), s")
     common_mode_max_s: float = Field(8.0, gt=0.0, le=3600.0, description="a common-mode outage longer "

@@ -75,6 +75,7 @@ class SecurityDriver:
             common_mode_max_s=sec.common_mode_max_s, guid_timeout_s=sec.guid_timeout_s,
             resume_radius_m=sec.resume_radius_m, restore_after_s=cfg.link.link_recover_s,
             rejoin_radius_m=sec.rejoin_radius_m, rejoin_settle_s=sec.rejoin_settle_s,
+            rejoin_timeout_s=sec.rejoin_timeout_s,
             ace_window_s=sec.ace_window_s, ace_persist_s=sec.ace_persist_s, mode_grace_s=sec.mode_grace_s,
             handback_s=sec.handback_s,
         ))
