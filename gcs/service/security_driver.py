@@ -81,7 +81,6 @@ class SecurityDriver:
         ))
         self.loop = loop
         self.views = views
-        self.reacquire = cfg.fleet.reacquire
         self._set_mode = set_mode
         self._spawn = spawn
         self._on_decision = on_decision

@@ -256,3 +256,22 @@ def test_gcs_cmd_isolate_then_rejoin_brings_the_vehicle_back_in_guided_within_5_
     worst = r["probe"].worst_follower_error(t_done)
     print(f"isolate + rejoin: worst follower error after the rejoin completed {worst:.2f} m")
     assert worst < 5.0
+
+
+def test_a_1_s_follower_cut_resumes_at_once_without_a_loiter_cycle(rig: dict[str, Any]) -> None:
+    gcs, tool, log = rig["gcs"], rig["tool"], rig["log"]
+    tool.pump(2.0)
+    t_cut = time.monotonic()
+    assert control(rig["ctl"], "cut 4").startswith("ok")
+    tool.pump(1.0)
+    assert control(rig["ctl"], "restore 4").startswith("ok")
+    gcs.wait_line(r"^gcs t=[\d.]+s: link_restored: follower 4", 10.0)
+    tool.mode.clear()
+    tool.pump(3.0)
+    ds = [d for d in decisions(log) if d[0] != "common_mode_outage"]
+    assert ds == [("link_lost", 4), ("link_restored", 4)], ds
+    assert not [ln for ln in gcs.out if "commanded to" in ln], gcs.text()  # no mode command
+    assert tool.mode == dict.fromkeys(range(1, 6), GUIDED), tool.mode
+    worst = rig["probe"].worst_follower_error(t_cut)
+    print(f"1 s cut of follower 4: worst follower error {worst:.2f} m")
+    assert worst < 5.0
