@@ -111,15 +111,31 @@ def test_a_stall_of_the_ground_station_is_one_outage_not_five_losses() -> None:
     assert all(s.status(x) is Status.ACTIVE for x in (2, 3, 4, 5)) and not s.virtual_leader
 
 
-def test_a_drained_gcs_stall_is_one_outage_in_the_same_tick() -> None:
-    """The service read its queue before judging (every link fresh): the outage begins and ends at
-    the late tick, still one decision naming the gap."""
+def test_a_drained_gcs_stall_is_one_outage_once_the_ticks_are_on_time_again() -> None:
+    """The service read its queue before judging (every link fresh): one decision, once the ticks
+    have been on time for outage_settle_s, naming the gap."""
     s, f = make(), Fleet()
     fly(s, f, 2.0)
     f.advance(0.6)
-    ds = s.tick(f.obs(gap_s=0.6))
-    assert kinds(ds) == [("common_mode_outage", None)] and ds[0].detail["length_s"] == pytest.approx(0.6)
-    assert fly(s, f, 4.0) == []
+    assert s.tick(f.obs(gap_s=0.6)) == ()
+    ds = fly(s, f, 4.0)
+    assert kinds(ds) == [("common_mode_outage", None)]
+    assert ds[0].t_s == pytest.approx(2.6 + 0.02 + 0.2, abs=0.001)
+    assert ds[0].detail["length_s"] == pytest.approx(0.62, abs=0.001)
+
+
+def test_a_resumed_service_that_stalls_again_on_its_backlog_is_still_one_outage() -> None:
+    """After a SIGSTOP the first tick itself can take 0.3 s (the backlog): the next tick is late
+    again. Measured live before the settle rule: two outages for one 0.45 s stop."""
+    s, f = make(), Fleet()
+    fly(s, f, 2.0)
+    f.advance(0.3)
+    assert s.tick(f.obs(gap_s=0.3)) == ()
+    f.advance(0.32)
+    assert s.tick(f.obs(gap_s=0.32)) == ()
+    ds = fly(s, f, 4.0)
+    assert kinds(ds) == [("common_mode_outage", None)]
+    assert ds[0].detail["length_s"] == pytest.approx(0.64, abs=0.001)
 
 
 def test_a_stall_of_the_fleet_is_one_outage_and_independent_losses_still_rewire() -> None:

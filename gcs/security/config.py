@@ -52,7 +52,8 @@ class SecurityConfig:
     Stalls, modes and recovery: ``stall_gap_s``: a gap of the service's own tick longer than this is
     a stall of the ground station (a common-mode outage, source "gcs"); ``fleet_silence_s``: a link
     going down while every link that was up is silent at least this long is a stall of the fleet
-    (source "fleet"; keep it below the link-loss detection time); ``common_mode_max_s``: a
+    (source "fleet"; keep it below the link-loss detection time); ``outage_settle_s``: an outage is
+    over once every link is back and the ticks are on time for this long; ``common_mode_max_s``: a
     common-mode outage lasting longer falls back to per-link handling (well past ``guid_timeout_s``:
     the vehicles are loitering by then). ``guid_timeout_s``: the vehicles' GUID_TIMEOUT, s (a link
     down for less cannot have put the vehicle in LOITER by itself). ``resume_radius_m``: a follower
@@ -85,6 +86,7 @@ class SecurityConfig:
     stall_gap_s: float = 0.25
     fleet_silence_s: float = 0.1
     common_mode_max_s: float = 8.0
+    outage_settle_s: float = 0.2
     guid_timeout_s: float = 3.0
     resume_radius_m: float = 10.0
     restore_after_s: float = 0.1
@@ -153,7 +155,7 @@ class SecurityConfig:
                         ("dominance_share", share), ("resynth_margin", margin)):
             set_(self, name, v)
         for name in ("ace_holdoff_s", "arm_after_s", "rejoin_after_s", "rejoin_settle_s", "ace_window_s",
-                     "restore_after_s", "rejoin_timeout_s",
+                     "restore_after_s", "rejoin_timeout_s", "outage_settle_s",
                      "ace_persist_s", "mode_grace_s", "handback_s"):
             set_(self, name, _finite(name, getattr(self, name), lo=0.0))
         for name in ("stall_gap_s", "fleet_silence_s", "common_mode_max_s", "guid_timeout_s",

@@ -121,6 +121,7 @@ class SecuritySchema:
         self._prev_up: frozenset[int] = frozenset()
         self._restored_at: list[float] = [-math.inf] * n
         self._outage: tuple[str, float, frozenset[int]] | None = None  # (source, start, members)
+        self._outage_ok_since: float | None = None  # in an outage: every member up, ticks on time since
         self._quiet_until = -math.inf  # no ACE decision before (a hand-back or an outage settling)
         self._over_since: float | None = None  # ACE over the threshold continuously since
 
@@ -332,7 +333,8 @@ class SecuritySchema:
         """Common-mode outage (module doc, rule 0). Starts on a stall of the service (``gap_s`` over
         ``stall_gap_s``) or of the fleet (a link goes down while every link that was up at the last
         tick has been silent for ``fleet_silence_s``); ends when every link that was up at its start
-        is up again (one ``common_mode_outage`` decision, with its source and length), or after
+        is up again and the ticks are on time, for ``outage_settle_s`` (one ``common_mode_outage``
+        decision, with its source and its length up to the first good tick), or after
         ``common_mode_max_s`` (the decision says ``fallback``; then the per-link rules judge)."""
         cfg = self.config
         veh = obs.vehicles
@@ -351,15 +353,27 @@ class SecuritySchema:
                 return None
             members = prev_up if source == "fleet" else (prev_up or up_now)
             self._outage = o_ = (source, start, frozenset(members))
+            self._outage_ok_since = None
+            return None  # the tick that found it: nothing is judged
         source, start, members = o_
-        length = t - start
-        if members <= up_now:
-            fallback = False
-        elif length > cfg.common_mode_max_s:
-            fallback = True
+        fallback = False
+        if members <= up_now and obs.gap_s <= cfg.stall_gap_s:
+            # every link back and the tick on time: over once that has held for outage_settle_s (a
+            # resumed process catching up on its backlog stalls again at once: the same outage)
+            ok = self._outage_ok_since
+            if ok is None:
+                self._outage_ok_since = ok = t
+            if t - ok < cfg.outage_settle_s - 1e-9:  # (tick times are sums of floats)
+                return None
+            length = ok - start
         else:
-            return None  # still out: nothing is judged
+            self._outage_ok_since = None
+            length = t - start
+            if length <= cfg.common_mode_max_s:
+                return None  # still out: nothing is judged
+            fallback = True
         self._outage = None
+        self._outage_ok_since = None
         self._quiet_until = max(self._quiet_until, t + cfg.ace_window_s)
         what = ("the ground station's own tick stalled" if source == "gcs"
                 else f"every link ({len(members)}) silent at once")
