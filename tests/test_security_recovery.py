@@ -133,9 +133,12 @@ def test_a_resumed_service_that_stalls_again_on_its_backlog_is_still_one_outage(
     assert s.tick(f.obs(gap_s=0.3)) == ()
     f.advance(0.32)
     assert s.tick(f.obs(gap_s=0.32)) == ()
-    ds = fly(s, f, 4.0)
+    ds = fly(s, f, 2.68)  # three ticks on time, then the backlog stalls it once more
+    f.advance(0.3)
+    ds += s.tick(f.obs(gap_s=0.3))
+    ds += fly(s, f, 4.0)
     assert kinds(ds) == [("common_mode_outage", None)]
-    assert ds[0].detail["length_s"] == pytest.approx(0.64, abs=0.001)
+    assert ds[0].detail["length_s"] == pytest.approx(0.3 + 0.32 + 0.06 + 0.3 + 0.02, abs=0.001)
 
 
 def test_a_stall_of_the_fleet_is_one_outage_and_independent_losses_still_rewire() -> None:
