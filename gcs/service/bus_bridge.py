@@ -315,7 +315,8 @@ class BusBridge:
                 target = cmd.preset
             else:
                 node = {s: k + 1 for k, s in enumerate(followers)}
-                bad = sorted({s for e in (cmd.edges or []) for s in e} | set(cmd.pinned or []) - set(node))
+                named = {s for e in (cmd.edges or []) for s in e} | set(cmd.pinned or [])
+                bad = sorted(named - set(node))  # (a | b) - c: `a | b - c` would subtract from b only
                 if bad:
                     return CommandReply.failure(cmd.cmd, f"sysids {bad} are not followers of this "
                                                 f"formation (followers {followers})")
