@@ -11,10 +11,17 @@
   ``gcs cmd rejoin SYSID``;
 * ``gcs drill link-loss --vehicle N --at S --duration S``, ``gcs drill fault --vehicle N --type
   constant|sincos|saturation|failure [--mu X | --mu-p X --mu-b Y] [--period S] [--at S] [--duration S]``,
-  ``gcs drill clear --vehicle N``.
+  ``gcs drill clear --vehicle N`` (``--force`` to drill the leader);
+* ``gcs credentials show|rotate|export ROLE DIR`` (:mod:`gcs.bus.auth`).
 
-Commands print the ground station's reply. Exit codes: 0 ok, 1 an error reply or no reply within
-``--timeout`` (default 3 s), 2 bad arguments (one message naming the option, no traceback).
+The Zenoh tools read the credentials the service created (``--credentials DIR``, default
+``$XDG_CONFIG_HOME/frftc``), authenticate as the role of what they do (watch / operate / drill, or
+``--role``) and verify that replies and samples carry the service's MAC; ``--no-auth`` talks to a
+service run with ``bus.auth = false``. ``gcs router`` holds the same dictionary and rules.
+
+Commands print the ground station's reply. Exit codes: 0 ok, 1 an error reply, no reply within
+``--timeout`` (default 3 s) or a reply that is not from the service, 2 bad arguments or unusable
+credentials (one message naming the option, no traceback).
 """
 
 from __future__ import annotations
@@ -25,11 +32,13 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
 from pydantic import ValidationError
 
+from gcs.bus import auth
 from gcs.bus.settings import DEFAULT_ENDPOINT, BusConfigError
 from protocol import keys
 from protocol.messages import (
@@ -67,11 +76,18 @@ def _cmd_router(args: argparse.Namespace) -> int:
         stop.set()
 
     listen = args.listen or [DEFAULT_ENDPOINT]
+    try:
+        creds = None if args.no_auth else auth.ensure(args.credentials)[0]
+    except auth.AuthError as exc:
+        _err("gcs router", str(exc))
+        return 2
+    who = f", credentials {creds.path}" if creds is not None else ", NO AUTHENTICATION"
     old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         run_router(listen, stop, connect=args.connect or [], allow_remote=args.allow_remote,
+                   credentials=creds,
                    on_ready=lambda zid: print(f"gcs router: ready, listening on {', '.join(listen)} "
-                                              f"(zid {zid})", flush=True))
+                                              f"(zid {zid}{who})", flush=True))
     except BusConfigError as exc:
         _err("gcs router", str(exc))
         return 2
@@ -97,9 +113,13 @@ def _cmd_watch(args: argparse.Namespace) -> int:
         return 2
     try:
         keys.validate_formation_id(args.formation)
+        creds = None if args.no_auth else auth.load(args.credentials)
         return run_watch(formation_id=args.formation, connect=args.connect, duration_s=args.duration,
                          interval_s=args.interval, mode=args.mode, allow_remote=args.allow_remote,
-                         max_events=args.events)
+                         max_events=args.events, credentials=creds, role=args.role)
+    except auth.AuthError as exc:
+        _err("gcs watch", str(exc))
+        return 2
     except BusConfigError as exc:
         _err("gcs watch", str(exc))
         return 2
@@ -165,7 +185,7 @@ def _build_fault(args: argparse.Namespace) -> Command:
         raise UsageError("--p-max/--beta-max apply to --type saturation only")
     return DrillCmd(drill=FaultDrill(sysid=args.vehicle, type=args.type, mu_p=mu_p, mu_b=mu_b,
                                      period_s=period, p_max_n=args.p_max, beta_max_rad=args.beta_max,
-                                     at_s=args.at, duration_s=args.duration))
+                                     at_s=args.at, duration_s=args.duration), force=args.force)
 
 
 #: Model field -> the option that sets it (error messages name what the user typed).
@@ -196,7 +216,8 @@ def build_command(args: argparse.Namespace) -> Command:
     if what == "rejoin":
         return RejoinCmd(sysid=args.sysid)
     if what == "link-loss":
-        return DrillCmd(drill=LinkLossDrill(sysid=args.vehicle, at_s=args.at, duration_s=args.duration))
+        return DrillCmd(drill=LinkLossDrill(sysid=args.vehicle, at_s=args.at, duration_s=args.duration),
+                        force=args.force)
     if what == "fault":
         return _build_fault(args)
     if what == "clear":
@@ -205,7 +226,7 @@ def build_command(args: argparse.Namespace) -> Command:
 
 
 def _cmd_send(args: argparse.Namespace) -> int:
-    from gcs.bus.client import NoAnswer, send_command
+    from gcs.bus.client import NoAnswer, NotTheService, send_command
 
     prog = f"gcs {args.group} {args.what}"
     try:
@@ -225,11 +246,12 @@ def _cmd_send(args: argparse.Namespace) -> int:
         return 2
     try:
         reply = send_command(cmd, formation_id=args.formation, connect=args.connect, timeout_s=args.timeout,
-                             allow_remote=args.allow_remote)
-    except BusConfigError as exc:
+                             allow_remote=args.allow_remote, auth=not args.no_auth,
+                             credentials_dir=args.credentials, role=args.role)
+    except (BusConfigError, auth.AuthError) as exc:
         _err(prog, str(exc))
         return 2
-    except NoAnswer as exc:
+    except (NoAnswer, NotTheService) as exc:
         _err(prog, str(exc))
         return 1
     if args.json:
@@ -243,7 +265,45 @@ def _cmd_send(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- credentials ---------------------------------------------------------------------------------------
+def _cmd_credentials(args: argparse.Namespace) -> int:
+    prog = f"gcs credentials {args.what}"
+    try:
+        if args.what == "rotate":
+            creds = auth.rotate(args.credentials)
+            print(f"rotated: {creds.path} (and {creds.dictionary_path.name}); restart gcs serve and gcs "
+                  "router to use them: the old passwords and key stop working then", flush=True)
+            return 0
+        creds = auth.load(args.credentials)
+        if args.what == "export":
+            copy = auth.export_role(creds, args.role, Path(args.out))
+            print(f"exported role {args.role}: {copy.path} (mode 0600); give it with --credentials "
+                  f"{copy.directory}", flush=True)
+            return 0
+    except auth.AuthError as exc:
+        _err(prog, str(exc))
+        return 2
+    svc = creds.service
+    print(f"credentials: {creds.path} (mode 0600), dictionary {creds.dictionary_path}", flush=True)
+    print(f"users: {', '.join(sorted(creds.passwords))}; roles: "
+          + "; ".join(f"{r}: {', '.join(v) or 'subscribe + config only'}"
+                      for r, v in auth.ROLE_VERBS.items()), flush=True)
+    if svc:
+        print("last service start: " + ", ".join(f"{k} {v}" for k, v in sorted(svc.items())), flush=True)
+    return 0
+
+
 # --- parsers -------------------------------------------------------------------------------------------
+def _auth_options(p: argparse.ArgumentParser, role: bool = True) -> None:
+    p.add_argument("--credentials", metavar="DIR",
+                   help=f"credentials directory (default {auth.default_dir()})")
+    p.add_argument("--no-auth", action="store_true",
+                   help="no credentials, nothing verified (a service run with bus.auth = false)")
+    if role:
+        p.add_argument("--role", choices=auth.ROLES, help="authenticate as this role (default: the role "
+                       "of the command; watch for gcs watch)")
+
+
 def _connection_options(p: argparse.ArgumentParser, with_timeout: bool = True) -> None:
     p.add_argument("--formation", default=keys.DEFAULT_FORMATION_ID, metavar="ID",
                    help=f"formation id (default {keys.DEFAULT_FORMATION_ID})")
@@ -251,6 +311,7 @@ def _connection_options(p: argparse.ArgumentParser, with_timeout: bool = True) -
                    help=f"the ground station's peer or a router (default {DEFAULT_ENDPOINT})")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a non-loopback endpoint (the network rule refuses it otherwise)")
+    _auth_options(p)
     if with_timeout:
         p.add_argument("--timeout", type=float, default=3.0, metavar="S", help="wait for the reply (3 s)")
         p.add_argument("--json", action="store_true", help="print the reply as JSON")
@@ -263,6 +324,7 @@ def add_parsers(subparsers: Any) -> None:
                    help=f"listen endpoint, repeatable (default {DEFAULT_ENDPOINT})")
     r.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to join")
     r.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints")
+    _auth_options(r, role=False)
     r.set_defaults(func=_cmd_router)
 
     w = subparsers.add_parser("watch", help="live view of a formation over Zenoh")
@@ -310,9 +372,24 @@ def add_parsers(subparsers: Any) -> None:
     f.add_argument("--duration", type=float, default=None, metavar="S", help="how long (until clear)")
     cl = dsub.add_parser("clear", help="end every drill on a vehicle")
     cl.add_argument("--vehicle", type=_sysid, required=True, metavar="SYSID")
+    for sp in (ll, f):
+        sp.add_argument("--force", action="store_true", help="allow a drill on the leader")
     for sp in (ll, f, cl):
         _connection_options(sp)
         sp.set_defaults(func=_cmd_send, group="drill")
+
+    k = subparsers.add_parser("credentials", help="the command plane's credentials (show, rotate, export)")
+    ksub = k.add_subparsers(dest="what", metavar="ACTION")
+    ksub.required = True
+    show = ksub.add_parser("show", help="where the file is, its users and roles, the last service start")
+    rot = ksub.add_parser("rotate", help="new passwords and service key (restart gcs serve afterwards)")
+    exp = ksub.add_parser("export", help="a copy holding one role only, for another person")
+    exp.add_argument("role", choices=auth.ROLES)
+    exp.add_argument("out", metavar="DIR", help="directory of the copy (created, 0700)")
+    for sp in (show, rot, exp):
+        sp.add_argument("--credentials", metavar="DIR",
+                        help=f"credentials directory (default {auth.default_dir()})")
+        sp.set_defaults(func=_cmd_credentials)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -5,7 +5,7 @@
 
 Exit codes: 0 a clean stop (SIGINT/SIGTERM or the end of ``--duration``), 1 a runtime failure (a port
 taken, vehicles not found at start-up), 2 bad options or a bad config file (one message naming the
-field).
+field), the zenoh listen endpoint taken, or unusable credentials.
 """
 
 from __future__ import annotations
@@ -66,6 +66,8 @@ def add_serve_arguments(p: argparse.ArgumentParser) -> None:
                    help="join a zenoh router (gcs router), e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--zenoh-mode", choices=["peer", "client"], help="zenoh session mode (default peer)")
     p.add_argument("--no-zenoh", action="store_true", help="no Zenoh bus (events go to the event log only)")
+    p.add_argument("--credentials", metavar="DIR", help="the command plane's credentials directory "
+                   "(created on first start; default $XDG_CONFIG_HOME/frftc)")
     p.add_argument("--event-log", metavar="FILE", help="append every event here, JSONL "
                    "(default logs/events.jsonl)")
     p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
@@ -78,7 +80,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
                           "control": {"rate_hz": args.rate, "topology": args.topology},
                           "formation_id": args.formation_id,
                           "bus": {"listen": args.zenoh_listen, "connect": args.zenoh_connect,
-                                  "mode": args.zenoh_mode},
+                                  "mode": args.zenoh_mode, "credentials_dir": args.credentials},
                           "security": {"event_log": args.event_log}}
     return ov
 
@@ -144,11 +146,16 @@ def run_serve(args: argparse.Namespace) -> int:
     except (ValueError, RuntimeError) as exc:
         _err(f"cannot set up the formation: {exc}")
         return EXIT_USAGE
+    from gcs.bus import AuthError, BusStartError
+
     try:
         code = asyncio.run(_run_with_signals(service))
     except (FleetLinkError, ServiceError) as exc:
         _err(str(exc))
         code = EXIT_RUNTIME
+    except (BusStartError, AuthError) as exc:  # the zenoh endpoint taken, unusable credentials
+        _err(str(exc))
+        return EXIT_USAGE
     result = service.result()
     _say(f"gcs: stopped: {result['ticks']} ticks, late {result['late_ticks']}, lateness p99 "
          f"{result.get('lateness_p99_ms', 0.0):.2f} ms")

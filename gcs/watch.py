@@ -4,6 +4,11 @@
 and :func:`render_rich` draw it; :func:`run_watch` subscribes (a client session to the service's
 peer or a router), redraws with ``rich.live`` on a terminal, and prints a plain snapshot every
 ``interval_s`` when stdout is not a TTY (pipes, tests). Ctrl-C or SIGTERM end it with exit code 0.
+
+With credentials (:mod:`gcs.bus.auth`, read from the user's file unless given) the session
+authenticates as ``watch`` and every sample's attachment must be the service's MAC over its key and
+payload: a sample without it (an impostor's peer, a rogue publisher behind a router) is not folded
+into the picture; it is counted and listed as FORGED.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from dataclasses import dataclass, field
 from types import FrameType
 from typing import IO, Any
 
+from gcs.bus import auth
 from protocol import keys
 from protocol.messages import AceMsg, EventMsg, LinkMsg, PayloadError, StateMsg, TopologyMsg
 
@@ -38,10 +44,21 @@ class WatchModel:
     received: int = 0
     undecodable: int = 0
     last_problem: str | None = None
+    #: The service's MAC key (None: samples are not verified, e.g. a service without credentials).
+    service_key: bytes | None = None
+    forged: int = 0
+    forged_samples: deque[str] = field(default_factory=lambda: deque(maxlen=4))
 
-    def apply(self, key: str, payload: bytes) -> None:
-        """Fold one sample in; a foreign key or a payload that does not decode is counted, not fatal."""
+    def apply(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        """Fold one sample in; a foreign key or a payload that does not decode is counted, not fatal;
+        with a ``service_key``, a sample without the service's MAC is counted and listed as forged."""
         self.received += 1
+        if self.service_key is not None and not auth.verify_sample(self.service_key, key, payload,
+                                                                   attachment):
+            self.forged += 1
+            text = payload[:120].decode("utf-8", "replace")
+            self.forged_samples.append(f"FORGED {key}: {text}")
+            return
         try:
             parsed = keys.parse(key)
             if parsed.formation_id != self.formation_id:
@@ -132,6 +149,7 @@ def render_plain(model: WatchModel, source: str = "") -> str:
     lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     lines += [model.ace_line(), model.topology_line(), f"events (last {model.max_events}):"]
     lines += [f"  {e}" for e in model.event_lines()] or ["  none"]
+    lines += identity_lines(model)
     if model.last_problem:
         lines.append(f"last undecodable: {model.last_problem}")
     return "\n".join(lines)
@@ -157,7 +175,17 @@ def render_rich(model: WatchModel, source: str = "") -> Any:
     for line in model.event_lines() or ["none"]:
         events.add_row(line)
     foot = Text(f"{model.received} samples, {model.undecodable} undecodable", style="dim")
-    return Group(table, Text(model.ace_line()), Text(model.topology_line()), events, foot)
+    ident = [Text(line, style="bold red" if model.forged else "dim") for line in identity_lines(model)]
+    return Group(table, Text(model.ace_line()), Text(model.topology_line()), events, *ident, foot)
+
+
+def identity_lines(model: WatchModel) -> list[str]:
+    """Whether the samples are verified, and the forged ones (not shown as genuine)."""
+    if model.service_key is None:
+        return ["identity: NOT VERIFIED (no credentials: any session could have published this)"]
+    lines = [f"identity: verified with the service key; {model.forged} forged sample(s) rejected"]
+    lines += [f"  {f}" for f in model.forged_samples]
+    return lines
 
 
 @contextlib.contextmanager
@@ -178,9 +206,11 @@ def _signals_set(stop: threading.Event) -> Iterator[None]:
 
 def run_watch(*, formation_id: str, connect: str, duration_s: float | None = None, interval_s: float = 1.0,
               mode: str = "client", allow_remote: bool = False, max_events: int = 8,
-              out: IO[str] | None = None, tty: bool | None = None) -> int:
+              out: IO[str] | None = None, tty: bool | None = None,
+              credentials: auth.Credentials | None = None, role: str | None = None) -> int:
     """Subscribe to ``formation/<id>/**`` via ``connect`` and show it until Ctrl-C/SIGTERM or
-    ``duration_s``. 0 on a clean end, 1 when it never connected."""
+    ``duration_s``. 0 on a clean end, 1 when it never connected. ``credentials``: authenticate as
+    ``role`` (default watch) and verify every sample; None: neither."""
     import zenoh
 
     from gcs.bus.settings import SessionSettings
@@ -189,14 +219,19 @@ def run_watch(*, formation_id: str, connect: str, duration_s: float | None = Non
     out = out or sys.stdout
     tty = out.isatty() if tty is None else tty
     settings = SessionSettings(mode=mode, listen=[], connect=(connect,), allow_remote=allow_remote)
-    model = WatchModel(keys.validate_formation_id(formation_id), max_events=max_events)
-    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=100_000)
+    entries = settings.entries()
+    if credentials is not None:
+        entries.update(auth.client_entries(credentials, role or auth.role_for(credentials, None)))
+    model = WatchModel(keys.validate_formation_id(formation_id), max_events=max_events,
+                       service_key=credentials.service_key if credentials is not None else None)
+    inbox: queue.Queue[tuple[str, bytes, bytes | None]] = queue.Queue(maxsize=100_000)
     stop = threading.Event()
     end = None if duration_s is None else time.monotonic() + duration_s
 
     def on_sample(sample: zenoh.Sample) -> None:  # zenoh thread: hand off, never block
         with contextlib.suppress(queue.Full):
-            inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
+            att = sample.attachment.to_bytes() if sample.attachment is not None else None
+            inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes(), att))
 
     def done() -> bool:
         return stop.is_set() or (end is not None and time.monotonic() >= end)
@@ -207,7 +242,7 @@ def run_watch(*, formation_id: str, connect: str, duration_s: float | None = Non
             warned = False
             while session is None and not done():
                 try:
-                    session = zenoh.open(zenoh_config(settings.entries()))
+                    session = zenoh.open(zenoh_config(entries))
                 except zenoh.ZError as exc:
                     if not warned:
                         first = str(exc).splitlines()[0].split(" at /", 1)[0] if str(exc) else "ZError"
@@ -235,16 +270,19 @@ def run_watch(*, formation_id: str, connect: str, duration_s: float | None = Non
     return 0
 
 
-def _drain(model: WatchModel, inbox: queue.Queue[tuple[str, bytes]]) -> None:
+Inbox = queue.Queue[tuple[str, bytes, bytes | None]]
+
+
+def _drain(model: WatchModel, inbox: Inbox) -> None:
     while True:
         try:
-            key, payload = inbox.get_nowait()
+            key, payload, att = inbox.get_nowait()
         except queue.Empty:
             return
-        model.apply(key, payload)
+        model.apply(key, payload, att)
 
 
-def _show(model: WatchModel, inbox: queue.Queue[tuple[str, bytes]], source: str, interval_s: float,
+def _show(model: WatchModel, inbox: Inbox, source: str, interval_s: float,
           done: Any, out: IO[str], tty: bool) -> None:
     if tty:
         from rich.console import Console

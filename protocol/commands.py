@@ -165,11 +165,14 @@ Drill = Annotated[LinkLossDrill | FaultDrill | ClearDrill, Field(discriminator="
 
 
 class DrillCmd(_Command):
-    """A drill: ``drill`` is one of :class:`LinkLossDrill`, :class:`FaultDrill`, :class:`ClearDrill`."""
+    """A drill: ``drill`` is one of :class:`LinkLossDrill`, :class:`FaultDrill`, :class:`ClearDrill`;
+    ``force`` to drill the leader."""
 
     _TAGS: ClassVar[frozenset[str]] = frozenset(DRILL_KINDS)
     cmd: Literal["drill"] = "drill"
     drill: Drill
+    #: A drill on the leader takes the whole formation with it: refused unless forced.
+    force: bool = False
 
 
 Command = SetTopologyCmd | IsolateCmd | RejoinCmd | DrillCmd
@@ -218,6 +221,9 @@ class CommandReply(Payload):
     cmd: str | None = Field(default=None, max_length=32)
     error: str | None = Field(default=None, max_length=2000)
     detail: dict[str, Any] = Field(default_factory=dict)
+    #: The service's MAC over this reply (without this field) and the nonce the query carried as its
+    #: attachment (hex); None from a service without credentials. See gcs.bus.auth.
+    service_mac: str | None = Field(default=None, max_length=64, pattern=r"^[0-9a-f]*$")
 
     @model_validator(mode="after")
     def _ok_xor_error(self) -> Self:

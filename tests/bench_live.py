@@ -43,7 +43,7 @@ LOST = re.compile(r"^gcs t=[\d.]+s: vehicle (\d+) link lost \(silent ([\d.]+) s\
 def _config(tmp: Path, n: int, telemetry_hz: float, security: bool = False) -> Path:
     hi = max(5.5, n + 1.0)
     f = tmp / f"serve_{n}.toml"
-    f.write_text(f"[link]\ntelemetry_hz = {telemetry_hz}\nlisten = \"127.0.0.1:0\"\n"
+    f.write_text(f"[bus]\nenabled = false\n[link]\ntelemetry_hz = {telemetry_hz}\nlisten = \"127.0.0.1:0\"\n"
                  f"[fleet]\nfollowers = {list(range(2, n + 1))}\nstartup_timeout_s = 60.0\n"
                  f"[control]\nlambda_interval = [0.95, {hi}]\n"
                  f"[security]\nenabled = {'true' if security else 'false'}\n")

@@ -110,12 +110,22 @@ class LoopThread:
         self._thread.join(5)
 
 
-class Probe:
-    """tests/zenoh_probe.py in a subprocess; ``lines`` are its decoded JSON lines."""
+def usrpwd(role: str = "watch", directory: Path | None = None) -> str:
+    """``user:password`` of ``role`` from the credentials a service created (default: the test
+    session's $XDG_CONFIG_HOME/frftc, see conftest), read as plain JSON like a third-party tool would."""
+    base = directory if directory is not None else Path(os.environ["XDG_CONFIG_HOME"]) / "frftc"
+    users = json.loads((base / "zenoh-credentials.json").read_text())["users"]
+    return f"{role}:{users[role]}"
 
-    def __init__(self, ep: str, key: str, mode: str = "client") -> None:
+
+class Probe:
+    """tests/zenoh_probe.py in a subprocess; ``lines`` are its decoded JSON lines. ``usrpwd``: the
+    zenoh credentials of a service that requires them (:func:`usrpwd`)."""
+
+    def __init__(self, ep: str, key: str, mode: str = "client", usrpwd: str | None = None) -> None:
+        auth = ["--usrpwd", usrpwd] if usrpwd else []
         self.proc = subprocess.Popen(
-            [sys.executable, str(PROBE), ep, key, "--mode", mode], cwd=REPO, env=env(),
+            [sys.executable, str(PROBE), ep, key, "--mode", mode, *auth], cwd=REPO, env=env(),
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: list[dict[str, Any]] = []
         self.ready = threading.Event()
@@ -166,12 +176,14 @@ class Probe:
 
 
 class Router:
-    """``python -m gcs.bus_cli router --listen tcp/127.0.0.1:PORT`` as a subprocess."""
+    """``python -m gcs.bus_cli router --listen tcp/127.0.0.1:PORT [ARGS]`` as a subprocess (with the
+    session's credentials unless ``--no-auth`` is among ``args``)."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, *args: str) -> None:
         self.port = port
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "gcs.bus_cli", "router", "--listen", endpoint(port)], cwd=REPO, env=env(),
+            [sys.executable, "-m", "gcs.bus_cli", "router", "--listen", endpoint(port), *args], cwd=REPO,
+            env=env(),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert self.proc.stdout is not None
         self.ready_line = self.proc.stdout.readline().strip()

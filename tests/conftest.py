@@ -44,6 +44,20 @@ REQUIRE_INTEROP_ENV = "FRFTC_REQUIRE_INTEROP"
 LIVE_MODULE_PREFIX = "test_live_"
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _credentials_in_a_temporary_config_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """The command plane's credentials (gcs.bus.auth, created by a service's first start under
+    $XDG_CONFIG_HOME/frftc) land in a directory of this test session, never in the user's; the
+    processes the tests start inherit it."""
+    old = os.environ.get("XDG_CONFIG_HOME")
+    os.environ["XDG_CONFIG_HOME"] = str(tmp_path_factory.mktemp("xdg-config"))
+    yield
+    if old is None:
+        os.environ.pop("XDG_CONFIG_HOME", None)
+    else:
+        os.environ["XDG_CONFIG_HOME"] = old
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if item.path.name.startswith(LIVE_MODULE_PREFIX):

@@ -347,10 +347,11 @@ def fleet_stats(port: int) -> dict[str, Any]:
 
 
 def serve_config(tmp_path: Path, offsets: dict[int, tuple[float, float]], extra: str = "") -> Path:
-    """A ``gcs serve`` TOML with these formation offsets (sysid -> north/east, m), security off."""
+    """A ``gcs serve`` TOML with these formation offsets (sysid -> north/east, m), security off, no
+    Zenoh (these tests do not use it, and a taken default endpoint now stops the start)."""
     rows = ", ".join(f"[{dn}, {de}]" for dn, de in offsets.values())
     f = tmp_path / "serve.toml"
-    f.write_text(f"[control]\nh = [{rows}]\n[security]\nenabled = false\n{extra}")
+    f.write_text(f"[bus]\nenabled = false\n[control]\nh = [{rows}]\n[security]\nenabled = false\n{extra}")
     return f
 
 

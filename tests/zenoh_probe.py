@@ -1,7 +1,8 @@
 """A third-party Zenoh subscriber for the tests and the benchmark: plain eclipse-zenoh plus
 ``protocol.messages``, and nothing of ``gcs`` (it checks, and reports, that it never loads it).
 
-``python tests/zenoh_probe.py ENDPOINT KEY [--mode client|peer]``: prints ``ready``, then one JSON
+``python tests/zenoh_probe.py ENDPOINT KEY [--mode client|peer] [--usrpwd USER:PASSWORD]`` (the
+zenoh user/password of a service with credentials): prints ``ready``, then one JSON
 line per sample ``{"key", "schema", "error", "t_rx", "payload"}`` (``t_rx``: wall clock when the
 zenoh callback ran) (the payload decoded with
 ``protocol.messages.decode``; ``error`` when it does not decode), and on SIGINT/SIGTERM or a closed
@@ -26,9 +27,12 @@ import zenoh
 from protocol import messages
 
 
-def main(endpoint: str, key: str, mode: str) -> int:
+def main(endpoint: str, key: str, mode: str, usrpwd: str | None = None) -> int:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
+    if usrpwd:
+        user, _, password = usrpwd.partition(":")
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -70,5 +74,6 @@ if __name__ == "__main__":
     ap.add_argument("endpoint")
     ap.add_argument("key")
     ap.add_argument("--mode", default="client", choices=("client", "peer"))
+    ap.add_argument("--usrpwd", default=None, metavar="USER:PASSWORD")
     a = ap.parse_args()
-    raise SystemExit(main(a.endpoint, a.key, a.mode))
+    raise SystemExit(main(a.endpoint, a.key, a.mode, a.usrpwd))

@@ -7,6 +7,12 @@ the query, counted). The ``bus-commands`` thread decodes each command with
 handler ON ITS LOOP with ``loop.call_soon_threadsafe`` and the handler's reply is sent back. A
 command the loop has not started within ``command_timeout_s`` (or when the bus shuts down) is
 cancelled -- it will not run later -- and answered with an error.
+
+Before a command reaches the loop it passes the role's rate limit (:class:`gcs.bus.limits.CommandLimiter`);
+every refused command (undecodable, rate-limited, refused by the service) is counted in
+:attr:`CommandServer.refusals`, which the service turns into one summary event per interval. With a
+``service_key``, a query that carries a nonce as its attachment is answered with the reply's MAC
+(:func:`gcs.bus.auth.reply_attachment`), so the tool can tell this service from an impostor.
 """
 
 from __future__ import annotations
@@ -20,20 +26,29 @@ from collections.abc import Callable
 
 import zenoh
 
+from gcs.bus import auth
+from gcs.bus.limits import CommandLimiter, RefusalSummary
 from gcs.bus.zutil import log, quietly
 from protocol import keys
 from protocol.messages import Command, CommandError, CommandReply, decode_command
 
 OnCommand = Callable[[Command], CommandReply]
-COUNTERS = ("commands_ok", "commands_failed", "commands_rejected", "commands_dropped", "config_queries")
+COUNTERS = ("commands_ok", "commands_failed", "commands_rejected", "commands_dropped", "config_queries",
+            "commands_rate_limited")
 
 
 class CommandServer:
     """Answers ``formation/<id>/cmd/**`` and ``formation/<id>/config`` queries."""
 
     def __init__(self, formation_id: str, *, command_timeout_s: float, inbox_size: int,
-                 bus_stopping: threading.Event) -> None:
+                 bus_stopping: threading.Event, service_key: bytes | None = None,
+                 limiter: CommandLimiter | None = None, refusals: RefusalSummary | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.command_timeout_s = command_timeout_s
+        self.service_key = service_key
+        self.limiter = limiter
+        self.refusals = refusals if refusals is not None else RefusalSummary(5.0)
+        self.clock = clock
         self.inbox: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(maxsize=inbox_size)
         self.counts = dict.fromkeys(COUNTERS, 0)
         self.in_flight = 0
@@ -96,6 +111,18 @@ class CommandServer:
             finally:
                 quietly(query.drop)
 
+    def _sign(self, query: zenoh.Query, reply: CommandReply) -> CommandReply:
+        """``reply`` with the MAC of the nonce the query carried (unchanged without key or nonce)."""
+        if self.service_key is None or query.attachment is None:
+            return reply
+        return auth.sign_reply(self.service_key, query.attachment.to_bytes(), reply)
+
+    def _config_attachment(self, query: zenoh.Query, payload: bytes) -> bytes | None:
+        if self.service_key is None or query.attachment is None:
+            return None
+        return auth.sample_attachment(self.service_key, "config:" + query.attachment.to_bytes().hex(),
+                                      payload)
+
     def _answer(self, kind: str, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         if kind == "config":
@@ -103,7 +130,8 @@ class CommandServer:
             if self._config is None:
                 query.reply_err(b"no configuration published yet")
             else:
-                query.reply(self._key_config, self._config, encoding=zenoh.Encoding.APPLICATION_JSON)
+                query.reply(self._key_config, self._config, encoding=zenoh.Encoding.APPLICATION_JSON,
+                            attachment=self._config_attachment(query, self._config))
             return
         payload = query.payload.to_bytes() if query.payload is not None else b""
         verb = key[len(self._key_cmd_prefix):] if key.startswith(self._key_cmd_prefix) else ""
@@ -115,10 +143,12 @@ class CommandServer:
                       f"{', '.join(keys.COMMAND_VERBS)}; got {key!r}")
         else:
             reply = self._execute(verb, payload)
+        body = self._sign(query, reply).to_json()
         if reply.ok:
-            query.reply(key, reply.to_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
+            query.reply(key, body, encoding=zenoh.Encoding.APPLICATION_JSON)
         else:
-            query.reply_err(reply.to_json(), encoding=zenoh.Encoding.APPLICATION_JSON)
+            self.refusals.add(verb or None, reply.error or "refused", self.clock())
+            query.reply_err(body, encoding=zenoh.Encoding.APPLICATION_JSON)
 
     def _execute(self, verb: str, payload: bytes) -> CommandReply:
         try:
@@ -129,6 +159,10 @@ class CommandServer:
         if cmd.cmd != verb:
             self.counts["commands_rejected"] += 1
             return CommandReply.failure(verb, f"cmd: {cmd.cmd!r} sent to the key of {verb!r}")
+        if self.limiter is not None and not self.limiter.allow(verb, self.clock()):
+            self.counts["commands_rate_limited"] += 1
+            return CommandReply.failure(verb, "rate limited: too many commands of this role; try again "
+                                              "in a moment")
         self.in_flight = 1
         try:
             reply = self._dispatch(cmd)

@@ -15,12 +15,21 @@ Threads and hand-offs (the service's asyncio tick never touches zenoh):
   ``on_command`` ON THE SERVICE LOOP (``loop.call_soon_threadsafe``) and return its reply.
 
 Every event is appended to the :class:`gcs.eventlog.EventLog` (if given) before it is queued.
+
+With ``credentials`` (:mod:`gcs.bus.auth`) the session authenticates (user ``service``; as an embedded
+peer it holds the dictionary and the access-control rules of the roles), every sample carries the
+service's MAC as its attachment, command replies carry theirs, and the zenoh id is written into the
+credentials file once the session is open. ``require_listen``: when the session cannot open its
+listen endpoints (taken by another process), :meth:`Bus.start` raises :class:`BusStartError` instead
+of retrying in the background: a service must not fly on without its bus while an impostor holds
+its endpoint.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import threading
 import time
 from collections import deque
@@ -30,7 +39,9 @@ from typing import Any
 
 import zenoh
 
+from gcs.bus import auth
 from gcs.bus.commands import CommandServer, OnCommand
+from gcs.bus.limits import CommandLimiter, RefusalSummary
 from gcs.bus.settings import SessionSettings
 from gcs.bus.zutil import first_line, log, quietly, zenoh_config
 from gcs.eventlog import EventLog
@@ -46,6 +57,10 @@ from protocol.messages import (
 )
 
 OnConnectivity = Callable[[bool], None]
+
+
+class BusStartError(RuntimeError):
+    """The bus could not open its listen endpoint at start (taken, or not bindable)."""
 
 
 @dataclass(frozen=True)
@@ -94,6 +109,11 @@ class Bus:
         command_timeout_s: float = 2.0,
         retry_period_s: float = 0.5,
         inbox_size: int = 1024,
+        credentials: auth.Credentials | None = None,
+        require_listen: bool = False,
+        command_limits: dict[str, tuple[float, int]] | None = None,
+        refused_summary_s: float = 5.0,
+        open_wait_s: float = 10.0,
     ) -> None:
         self.formation_id = keys.validate_formation_id(formation_id)
         self.settings = SessionSettings(mode=mode, listen=listen, connect=tuple(connect),
@@ -119,8 +139,17 @@ class Bus:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._on_connectivity: OnConnectivity | None = None
         self._worker: threading.Thread | None = None
-        self._commands = CommandServer(self.formation_id, command_timeout_s=self.command_timeout_s,
-                                       inbox_size=int(inbox_size), bus_stopping=self._stop)
+        self.credentials = credentials
+        self.credentials_created = False  # set by whoever created them (the service says so)
+        self.require_listen = bool(require_listen)
+        self.open_wait_s = float(open_wait_s)
+        self._first_open = threading.Event()
+        self._first_open_error: str | None = None
+        self.refusals = RefusalSummary(refused_summary_s)
+        self._commands = CommandServer(
+            self.formation_id, command_timeout_s=self.command_timeout_s, inbox_size=int(inbox_size),
+            bus_stopping=self._stop, service_key=credentials.service_key if credentials else None,
+            limiter=CommandLimiter(command_limits) if command_limits else None, refusals=self.refusals)
         # counters (each written by one thread only)
         self._n = dict.fromkeys(
             ("published", "dropped", "reliable_dropped", "put_errors", "reconnects", "open_failures",
@@ -129,6 +158,7 @@ class Bus:
         self._connected = False
         self._ever_connected = False
         self._last_error: str | None = None
+        self.zid: str | None = None
 
     # --- life cycle -------------------------------------------------------------------------------
     def start(self, loop: asyncio.AbstractEventLoop, on_command: OnCommand,
@@ -136,7 +166,8 @@ class Bus:
         """Start the bus threads; returns at once and never raises because of zenoh.
 
         ``on_command(cmd) -> CommandReply`` runs on ``loop``; so does ``on_connectivity(connected)``
-        on every change of :attr:`BusStatus.connected`."""
+        on every change of :attr:`BusStatus.connected`. With ``require_listen``, waits for the first
+        open (at most ``open_wait_s``) and raises :class:`BusStartError` when it failed."""
         if self._started:
             raise RuntimeError("Bus.start() called twice")
         if self._closed:
@@ -146,6 +177,14 @@ class Bus:
         self._worker = threading.Thread(target=self._run, name="bus-session", daemon=True)
         self._commands.start(loop, on_command)
         self._worker.start()
+        if self.require_listen and self.settings.listen:
+            if not self._first_open.wait(self.open_wait_s):
+                self.close()
+                raise BusStartError(f"the zenoh session did not open within {self.open_wait_s:g} s "
+                                    f"({self.settings.describe()})")
+            if self._first_open_error is not None:
+                self.close()
+                raise BusStartError(self._first_open_error)
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Undeclare queryables and publishers, then close the session; join the threads. Idempotent."""
@@ -257,12 +296,24 @@ class Bus:
         finally:
             self._teardown()
 
+    def session_entries(self) -> dict[str, Any]:
+        """The zenoh configuration of the session: endpoints, scouting, and the credentials' entries."""
+        entries = self.settings.entries()
+        if self.credentials is not None:
+            entries.update(auth.service_entries(self.credentials, listens=bool(self.settings.listen)))
+        return entries
+
     def _open(self) -> bool:
         try:
-            session = zenoh.open(zenoh_config(self.settings.entries()))
+            session = zenoh.open(zenoh_config(self.session_entries()))
         except Exception as exc:
             self._n["open_failures"] += 1
             msg = f"cannot open the zenoh session ({self.settings.describe()}): {first_line(exc)}"
+            if self.require_listen and self.settings.listen and not self._first_open.is_set():
+                self._first_open_error = msg
+                self._first_open.set()
+                self._stop.set()  # start() raises; nothing to retry
+                return False
             if msg != self._last_error or self._n["open_failures"] % 60 == 1:
                 log.warning("bus: %s; retrying every %.1f s", msg, self.retry_period_s)
             self._last_error = msg
@@ -280,6 +331,16 @@ class Bus:
             return False
         self._session = session
         self._last_error = None
+        self.zid = str(session.zid())
+        self._first_open.set()
+        if self.credentials is not None:
+            try:
+                self.credentials = auth.record_service(
+                    self.credentials, zid=self.zid, formation_id=self.formation_id,
+                    listen=list(self.settings.listen or ()), connect=list(self.settings.connect),
+                    pid=os.getpid(), started_unix_s=time.time())
+            except auth.AuthError as exc:
+                log.warning("bus: %s", exc)
         log.info("bus: zenoh session open (%s), formation %s", self.settings.describe(), self.formation_id)
         return True
 
@@ -322,7 +383,11 @@ class Bus:
                 pub = session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_JSON,
                                                 congestion_control=congestion)
                 self._publishers[key] = pub
-            pub.put(msg.to_json())
+            body = msg.to_json()
+            if self.credentials is not None:
+                pub.put(body, attachment=auth.sample_attachment(self.credentials.service_key, key, body))
+            else:
+                pub.put(body)
             self._n["published"] += 1
         except Exception as exc:
             self._n["put_errors"] += 1

@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
+from gcs.bus import auth
 from gcs.bus.settings import BusConfigError, check_endpoints, router_entries
 from gcs.bus.zutil import zenoh_config
 
@@ -20,14 +21,18 @@ class RouterError(RuntimeError):
 
 
 def run_router(listen: Sequence[str], stop: threading.Event, *, connect: Sequence[str] = (),
-               allow_remote: bool = False, on_ready: Callable[[str], None] | None = None) -> None:
-    """Run a router until ``stop`` is set. ``on_ready(zid)`` once it listens.
+               allow_remote: bool = False, on_ready: Callable[[str], None] | None = None,
+               credentials: auth.Credentials | None = None) -> None:
+    """Run a router until ``stop`` is set. ``on_ready(zid)`` once it listens. With ``credentials``
+    it holds the dictionary and the access-control rules of every formation (:mod:`gcs.bus.auth`).
 
     BusConfigError for a refused endpoint, RouterError when zenoh cannot open it."""
     if not listen:
         raise BusConfigError("a router needs at least one listen endpoint")
     entries = router_entries(check_endpoints(listen, "listen", allow_remote),
                              check_endpoints(connect, "connect", allow_remote))
+    if credentials is not None:
+        entries.update(auth.router_entries(credentials))
     try:
         session = zenoh.open(zenoh_config(entries))
     except zenoh.ZError as exc:

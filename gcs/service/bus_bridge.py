@@ -16,11 +16,20 @@ In (``cmd/<verb>``, decoded and validated by the bus; here the checks that need 
 events like any other), ``drill`` is scheduled as the vehicles' ``SIM_*`` writes
 (:mod:`gcs.service.drills`). A command that cannot be carried out is answered with an error and
 changes nothing.
+
+The command plane (:func:`open_bus`): credentials are loaded, or created on the first start
+(:mod:`gcs.bus.auth`), zenoh enforces the roles, the bus rate-limits each role and signs what it
+publishes; a listen endpoint that is taken stops the start (:class:`gcs.bus.BusStartError`). Refused
+commands (undecodable, rate-limited, refused here) become one ``command_rejected`` event per
+``bus.refused_summary_s`` with their counts, not one event each. Drills: not on the leader unless
+``force``; at most ``bus.max_scheduled_drills`` steps wait for their time; ``clear`` cancels the
+vehicle's waiting steps before it restores the vehicle.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 from collections import deque
 from collections.abc import Callable
@@ -48,11 +57,31 @@ from protocol.messages import ConfigMsg, EventMsg
 
 if TYPE_CHECKING:
     from gcs.bus import Bus
+    from gcs.service.config import ServeConfig
     from gcs.service.runner import LiveService
 
-__all__ = ["BusBridge", "LinkLossRecord"]
+__all__ = ["BusBridge", "LinkLossRecord", "open_bus"]
 
 log = logging.getLogger("gcs.service.bus")
+
+
+def open_bus(cfg: ServeConfig, event_log: EventLog | None) -> Bus:
+    """The service's :class:`gcs.bus.Bus` for ``cfg``: credentials loaded or created (``bus.auth``),
+    rate limits, the refusal summary, and the rule that a taken listen endpoint stops the start.
+    AuthError when the credentials cannot be read or written."""
+    from gcs.bus import Bus, auth
+
+    bc = cfg.bus
+    creds = None
+    created = False
+    if bc.auth:
+        creds, created = auth.ensure(bc.credentials_dir)
+    bus = Bus(cfg.formation_id, listen=bc.listen_endpoints(), connect=bc.connect, mode=bc.mode,
+              allow_remote=cfg.link.allow_remote, event_log=event_log, credentials=creds,
+              require_listen=True, command_limits=bc.command_limits(),
+              refused_summary_s=bc.refused_summary_s)
+    bus.credentials_created = created
+    return bus
 
 
 @dataclass
@@ -113,11 +142,17 @@ class BusBridge:
         self.ace_timeline: list[tuple[float, float, float | None]] = []
         self.log_errors = 0
         self.errors: dict[str, int] = {}  # publishing errors by callback (see _guard)
+        self._scheduled: dict[int, set[asyncio.Task[Any]]] = {}  # sysid -> drill steps not yet done
+        self.max_scheduled_drills = service.cfg.bus.max_scheduled_drills
 
     # ------------------------------------------------------------------------------ life cycle
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
         if self.bus is not None:
-            self.bus.start(loop, self.on_command, self._on_connectivity)
+            creds = self.bus.credentials
+            if creds is not None:
+                how = "created" if self.bus.credentials_created else "read"
+                self.svc.say(f"gcs: zenoh credentials {how}: {creds.path} (roles watch, operate, drill)")
+            self.bus.start(loop, self.on_command, self._on_connectivity)  # BusStartError: endpoint taken
             self.bus.set_config(ConfigMsg(config=self.svc.cfg.model_dump(mode="json")))
         self.service_event("service_started", f"gcs serve: formation {self.formation_id!r}, vehicles "
                            f"{self.svc.cfg.fleet.sysids}, leader {self.svc.cfg.fleet.leader}")
@@ -127,6 +162,7 @@ class BusBridge:
         try:
             if not getattr(self, "_closed", False):
                 self._closed = True
+                self._summarise_refusals(flush=True)
                 self.service_event("service_stopped", f"gcs serve stopped after {self.svc.stats.ticks} ticks")
         finally:
             try:
@@ -169,10 +205,21 @@ class BusBridge:
         """Tick hook: telemetry at its rates (never raises: see :meth:`_guard`)."""
         self._guard("tick", self._on_tick, snap)
 
+    def _summarise_refusals(self, flush: bool = False) -> None:
+        if self.bus is None:
+            return
+        summary = self.bus.refusals.due(self.svc.clock(), flush=flush)
+        if summary is not None:
+            self.service_event("command_rejected", summary.text(), count=summary.count,
+                               by_verb_json=json.dumps(summary.by_verb, sort_keys=True),
+                               by_reason_json=json.dumps(summary.by_reason, sort_keys=True)[:2000],
+                               over_s=round(summary.until_s - summary.since_s, 3))
+
     def _on_tick(self, snap: TickSnapshot) -> None:
         r = self._rates
         k = snap.k
         bus = self.bus
+        self._summarise_refusals()
         if k % r.every_ace == 0:
             sec = self.svc.security
             graph_ace = sec.schema.ace if sec is not None else None
@@ -295,9 +342,8 @@ class BusBridge:
             reply = CommandReply.failure(cmd.cmd, f"internal error: {exc!r}")
         if reply.ok:
             self.service_event("command_applied", f"{cmd.cmd}: ok", detail_json=cmd.to_json().decode())
-        else:
-            self.service_event("command_rejected", f"{cmd.cmd}: {reply.error}",
-                               detail_json=cmd.to_json().decode()[:1000])
+        # a refused command is counted by the bus when it sends the error reply (one summary event
+        # per interval: a flood of refused commands must not become a flood of events)
         return reply
 
     def _execute(self, cmd: Command) -> CommandReply:
@@ -346,27 +392,71 @@ class BusBridge:
         return CommandReply.failure(getattr(cmd, "cmd", None), f"unknown command {type(cmd).__name__}")
 
     # ---------------------------------------------------------------------------------- drills
+    @property
+    def scheduled_drills(self) -> int:
+        """Drill steps (and timed-cut end notes) that have not run yet."""
+        return sum(len(ts) for ts in self._scheduled.values())
+
+    def _cancel_scheduled(self, sysid: int) -> int:
+        tasks = self._scheduled.pop(sysid, set())
+        for task in tasks:
+            task.cancel()
+        return len(tasks)
+
     def _drill(self, cmd: DrillCmd) -> CommandReply:
         d = cmd.drill
         svc = self.svc
         if d.sysid not in svc.cfg.fleet.sysids:
             return CommandReply.failure(cmd.cmd, f"vehicle {d.sysid} is not in this fleet "
                                         f"(sysids {svc.cfg.fleet.sysids})")
+        if d.sysid == svc.cfg.fleet.leader and not isinstance(d, ClearDrill) and not cmd.force:
+            return CommandReply.failure(cmd.cmd, f"vehicle {d.sysid} is the leader: a drill on it takes "
+                                        "the whole formation with it; send it with force (--force)")
         view = svc.link.views[d.sysid]
         if not view.liveness.up and not isinstance(d, ClearDrill):
             return CommandReply.failure(cmd.cmd, f"vehicle {d.sysid}'s link is down: a drill is set over "
                                         "its link")
         steps = drill_steps(d)
+        cancelled = self._cancel_scheduled(d.sysid) if isinstance(d, ClearDrill) else 0
+        if self.scheduled_drills + len(steps) > self.max_scheduled_drills:
+            return CommandReply.failure(cmd.cmd, f"{self.scheduled_drills} drill steps are already "
+                                        f"scheduled (at most {self.max_scheduled_drills}): wait for them "
+                                        "or clear a vehicle")
         now = self._now_s()
         for st in steps:
             svc.spawn(self._run_step(st, d, now))
+        extra = {"cancelled_steps": cancelled} if isinstance(d, ClearDrill) else {}
         return CommandReply.success(cmd.cmd, kind=d.kind, sysid=d.sysid, accepted_at_s=now,
                                     steps=[{"at_s": now + s.delay_s, "label": s.label,
-                                            "writes": [list(w) for w in s.writes]} for s in steps])
+                                            "writes": [list(w) for w in s.writes]} for s in steps], **extra)
+
+    def _register(self, sysid: int) -> asyncio.Task[Any] | None:
+        """Count the running coroutine among ``sysid``'s scheduled steps (so clear can cancel it)."""
+        task = asyncio.current_task()
+        if task is not None:
+            self._scheduled.setdefault(sysid, set()).add(task)
+        return task
+
+    def _unregister(self, sysid: int, task: asyncio.Task[Any] | None) -> None:
+        tasks = self._scheduled.get(sysid)
+        if tasks is not None and task is not None:
+            tasks.discard(task)
+            if not tasks:
+                self._scheduled.pop(sysid, None)
 
     async def _run_step(self, st: DrillStep, d: Any, accepted_s: float) -> None:
+        if isinstance(d, ClearDrill):
+            await self._step(st, d, accepted_s)
+            return
+        task = self._register(st.sysid)
+        try:
+            await asyncio.sleep(max(0.0, accepted_s + st.delay_s - self._now_s()))
+        finally:
+            self._unregister(st.sysid, task)
+        await self._step(st, d, accepted_s)
+
+    async def _step(self, st: DrillStep, d: Any, accepted_s: float) -> None:
         svc = self.svc
-        await asyncio.sleep(max(0.0, accepted_s + st.delay_s - self._now_s()))
         writes = list(st.writes)
         if st.phase_origin and isinstance(d, FaultDrill):
             writes = fault_writes(d, svc.vehicle_time_s(st.sysid))
@@ -391,6 +481,10 @@ class BusBridge:
                                sysid=st.sysid, label=st.label)
 
     async def _drill_end_note(self, sysid: int, at_s: float, label: str) -> None:
-        await asyncio.sleep(max(0.0, at_s - self._now_s()))
+        task = self._register(sysid)
+        try:
+            await asyncio.sleep(max(0.0, at_s - self._now_s()))
+        finally:
+            self._unregister(sysid, task)
         self.service_event("drill_ended", f"link-loss drill on vehicle {sysid}: the timed cut is over",
                            sysid=sysid, label=label)

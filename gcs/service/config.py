@@ -187,6 +187,24 @@ class BusSection(BaseModel):
     link_hz: float = Field(1.0, gt=0.0, le=50.0, description="link/<sysid> rate, Hz (and on change)")
     topology_period_s: float = Field(5.0, gt=0.0, le=3600.0,
                                      description="topology re-published this often (and on change), s")
+    auth: bool = Field(True, description="require credentials on the command plane (gcs.bus.auth): "
+                       "user/password, access control by role (watch, operate, drill), signed samples")
+    credentials_dir: str | None = Field(None, description="where the credentials file lives (created "
+                                        "on first start, mode 0600); default $XDG_CONFIG_HOME/frftc")
+    operate_rate_per_s: float = Field(2.0, gt=0.0, le=1000.0,
+                                      description="set_topology/isolate/rejoin commands per second")
+    operate_burst: int = Field(10, ge=1, le=10_000, description="operate commands accepted at once")
+    drill_rate_per_s: float = Field(1.0, gt=0.0, le=1000.0, description="drill commands per second")
+    drill_burst: int = Field(5, ge=1, le=10_000, description="drill commands accepted at once")
+    max_scheduled_drills: int = Field(16, ge=1, le=10_000,
+                                      description="drill steps waiting for their time, at most")
+    refused_summary_s: float = Field(5.0, gt=0.0, le=3600.0,
+                                     description="refused commands: one summary event per this period, s")
+
+    def command_limits(self) -> dict[str, tuple[float, int]]:
+        """role -> (rate per s, burst) for gcs.bus.limits.CommandLimiter."""
+        return {"operate": (self.operate_rate_per_s, self.operate_burst),
+                "drill": (self.drill_rate_per_s, self.drill_burst)}
 
     def listen_endpoints(self) -> list[str]:
         if self.listen is not None:

@@ -195,10 +195,9 @@ class LiveService:
         event_log = EventLog(log_path) if log_path else None
         bus = None
         if cfg.bus.enabled:
-            from gcs.bus import Bus
+            from gcs.service.bus_bridge import open_bus
 
-            bus = Bus(cfg.formation_id, listen=cfg.bus.listen_endpoints(), connect=cfg.bus.connect,
-                      mode=cfg.bus.mode, allow_remote=cfg.link.allow_remote, event_log=event_log)
+            bus = open_bus(cfg, event_log)  # credentials, rate limits; AuthError
         self.bridge = bridge = BusBridge(self, bus, event_log, wall_clock=self.wall_clock)
         bridge.start(asyncio.get_running_loop())
         self.hooks.append(bridge.on_tick)
