@@ -185,7 +185,7 @@ def _build_fault(args: argparse.Namespace) -> Command:
         raise UsageError("--p-max/--beta-max apply to --type saturation only")
     return DrillCmd(drill=FaultDrill(sysid=args.vehicle, type=args.type, mu_p=mu_p, mu_b=mu_b,
                                      period_s=period, p_max_n=args.p_max, beta_max_rad=args.beta_max,
-                                     at_s=args.at, duration_s=args.duration), force=args.force)
+                                     at_s=args.at, duration_s=args.duration), force=args.force or None)
 
 
 #: Model field -> the option that sets it (error messages name what the user typed).
@@ -217,7 +217,7 @@ def build_command(args: argparse.Namespace) -> Command:
         return RejoinCmd(sysid=args.sysid)
     if what == "link-loss":
         return DrillCmd(drill=LinkLossDrill(sysid=args.vehicle, at_s=args.at, duration_s=args.duration),
-                        force=args.force)
+                        force=args.force or None)
     if what == "fault":
         return _build_fault(args)
     if what == "clear":

@@ -171,8 +171,8 @@ class DrillCmd(_Command):
     _TAGS: ClassVar[frozenset[str]] = frozenset(DRILL_KINDS)
     cmd: Literal["drill"] = "drill"
     drill: Drill
-    #: A drill on the leader takes the whole formation with it: refused unless forced.
-    force: bool = False
+    #: A drill on the leader takes the whole formation with it: refused unless forced (None: not).
+    force: bool | None = None
 
 
 Command = SetTopologyCmd | IsolateCmd | RejoinCmd | DrillCmd
@@ -224,6 +224,11 @@ class CommandReply(Payload):
     #: The service's MAC over this reply (without this field) and the nonce the query carried as its
     #: attachment (hex); None from a service without credentials. See gcs.bus.auth.
     service_mac: str | None = Field(default=None, max_length=64, pattern=r"^[0-9a-f]*$")
+
+    def to_json(self) -> bytes:
+        """The wire form; ``service_mac`` only when there is one (the MAC covers the rest)."""
+        exclude = {"service_mac"} if self.service_mac is None else None
+        return self.model_dump_json(by_alias=True, exclude=exclude).encode()
 
     @model_validator(mode="after")
     def _ok_xor_error(self) -> Self:

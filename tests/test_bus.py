@@ -188,13 +188,13 @@ def test_good_commands_run_on_the_service_loop_and_get_its_reply(loop: LoopThrea
     try:
         bus.start(loop.loop, on_command)
         wait_until(lambda: bus.status().connected, 10, "the bus session")
-        reply = send_command(m.IsolateCmd(sysid=4), formation_id=FID, connect=ep)
+        reply = send_command(m.IsolateCmd(sysid=4), formation_id=FID, connect=ep, auth=False)
         assert reply.ok and reply.cmd == "isolate" and reply.detail == {"n": 1}
         assert calls[0] == (m.IsolateCmd(sysid=4), loop.thread_id)
         drill = m.DrillCmd(drill=m.LinkLossDrill(sysid=4, at_s=10, duration_s=15))
-        assert send_command(drill, formation_id=FID, connect=ep).ok
+        assert send_command(drill, formation_id=FID, connect=ep, auth=False).ok
         assert calls[1][0] == drill
-        refused = send_command(m.IsolateCmd(sysid=9), formation_id=FID, connect=ep)
+        refused = send_command(m.IsolateCmd(sysid=9), formation_id=FID, connect=ep, auth=False)
         assert not refused.ok and "not a vehicle" in (refused.error or "")
         st = bus.status()
         assert (st.commands_ok, st.commands_failed, st.commands_rejected) == (2, 1, 0)
@@ -258,7 +258,7 @@ def test_1000_malformed_commands_are_answered_and_never_reach_the_service(loop: 
             assert text.split(":")[0] in {"payload", "schema", "drill", "x", f"field{i}", "sysid", "cmd",
                                           "drill.duration_s"}, (i, text)
         # ...and the service still answers good ones
-        assert send_command(m.RejoinCmd(sysid=4), formation_id=FID, connect=ep).ok
+        assert send_command(m.RejoinCmd(sysid=4), formation_id=FID, connect=ep, auth=False).ok
         assert calls == [m.RejoinCmd(sysid=4)]
     finally:
         bus.close()
@@ -280,15 +280,15 @@ def test_a_busy_loop_or_a_failing_handler_gets_an_error_reply(loop: LoopThread) 
     try:
         bus.start(loop.loop, on_command)
         wait_until(lambda: bus.status().connected, 10, "the bus session")
-        r = send_command(m.IsolateCmd(sysid=4), formation_id=FID, connect=ep)
+        r = send_command(m.IsolateCmd(sysid=4), formation_id=FID, connect=ep, auth=False)
         assert not r.ok and r.error == "internal error: RuntimeError: boom"
-        r = send_command(m.RejoinCmd(sysid=4), formation_id=FID, connect=ep)
+        r = send_command(m.RejoinCmd(sysid=4), formation_id=FID, connect=ep, auth=False)
         assert not r.ok and "not a CommandReply" in (r.error or "")
         # A loop that does not take the command in time: reported as not executed, and never run later.
         release = threading.Event()
         loop.loop.call_soon_threadsafe(release.wait, 5.0)
         try:
-            r = send_command(m.SetTopologyCmd(preset="full"), formation_id=FID, connect=ep)
+            r = send_command(m.SetTopologyCmd(preset="full"), formation_id=FID, connect=ep, auth=False)
         finally:
             release.set()
         assert not r.ok and "not executed" in (r.error or ""), r
@@ -310,7 +310,7 @@ def test_close_interrupts_a_command_waiting_for_the_loop(loop: LoopThread) -> No
         wait_until(lambda: bus.status().connected, 10, "the bus session")
         loop.loop.call_soon_threadsafe(release.wait, 10.0)  # the service loop is stuck
         sender = threading.Thread(target=lambda: replies.append(
-            send_command(m.IsolateCmd(sysid=4), formation_id=FID, connect=ep, timeout_s=8)))
+            send_command(m.IsolateCmd(sysid=4), formation_id=FID, connect=ep, timeout_s=8, auth=False)))
         sender.start()
         wait_until(lambda: bus.status().commands_in_flight == 1, 5, "the command to wait for the loop")
         t0 = time.monotonic()
@@ -334,12 +334,12 @@ def test_config_queryable_answers_with_the_current_config(loop: LoopThread) -> N
         bus.start(loop.loop, _ok)
         wait_until(lambda: bus.status().connected, 10, "the bus session")
         with pytest.raises(ConfigUnavailable, match="no configuration"):
-            fetch_config(formation_id=FID, connect=ep)
+            fetch_config(formation_id=FID, connect=ep, auth=False)
         cfg = m.ConfigMsg(config={"formation_id": FID, "vehicles": [1, 2, 3]})
         bus.set_config(cfg)
-        assert fetch_config(formation_id=FID, connect=ep) == cfg
+        assert fetch_config(formation_id=FID, connect=ep, auth=False) == cfg
         bus.set_config(m.ConfigMsg(config={"v": 2}))
-        assert fetch_config(formation_id=FID, connect=ep).config == {"v": 2}
+        assert fetch_config(formation_id=FID, connect=ep, auth=False).config == {"v": 2}
         # a wildcard get on the whole formation sees the config and no command error
         with client_session(ep) as session:
             replies = list(session.get(keys.everything(FID), timeout=3))

@@ -2,6 +2,8 @@
 command each CLI form builds, exit codes 0/1/2 and their messages.
 
 Subprocesses run ``python -m gcs.bus_cli``; the argument-only cases call ``main(argv)`` in-process.
+The station and the router hold the test session's credentials (conftest: $XDG_CONFIG_HOME), which
+the tools read by themselves, as a user's tools do.
 """
 
 from __future__ import annotations
@@ -16,11 +18,17 @@ from collections.abc import Iterator
 import pytest
 
 from gcs import bus_cli
-from gcs.bus import Bus
+from gcs.bus import Bus, auth
 from protocol import messages as m
 from tests.bus_support import REPO, LoopThread, Router, endpoint, env, free_port, wait_until
 
 FID = "t-cli"
+
+
+@pytest.fixture(autouse=True)
+def credentials() -> auth.Credentials:
+    """The credentials a service creates on its first start (in the session's $XDG_CONFIG_HOME)."""
+    return auth.ensure()[0]
 
 
 def run_cli(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
@@ -71,7 +79,7 @@ def station() -> Iterator[tuple[str, list[m.Command]]]:
         return m.CommandReply.success(cmd.cmd, epoch=len(calls))
 
     with LoopThread() as lt:
-        bus = Bus(FID, listen=[ep])
+        bus = Bus(FID, listen=[ep], credentials=auth.load())
         try:
             bus.start(lt.loop, on_command)
             wait_until(lambda: bus.status().connected, 10, "the bus session")

@@ -1,7 +1,8 @@
 """gcs.bus keeps the service flying when Zenoh is unavailable, and recovers when it returns.
 
 * the listen port is taken: the loop keeps ticking, the bus reports not connected, events land in
-  the JSONL log, and the bus opens by itself once the port is free;
+  the JSONL log, and the bus opens by itself once the port is free (a Bus built with
+  ``require_listen``, as ``gcs serve``'s is, refuses to start instead: tests/test_bus_auth_live.py);
 * a `gcs router` killed (SIGKILL) and restarted on the same port: the service-side bus (peer with a
   connect endpoint) keeps publishing into the log meanwhile and publishing resumes through the new
   router;
@@ -96,7 +97,7 @@ def test_router_not_there_yet_the_bus_connects_when_it_comes(tmp_path: Path) -> 
                 ticks = lt.ticks
                 wait_until(lambda: lt.ticks >= ticks + 10, 5, "the loop to keep ticking")
                 assert not bus.status().connected
-                routers.append(Router(port))
+                routers.append(Router(port, "--no-auth"))
                 wait_until(lambda: bus.status().connected, 15, "the bus to find the router that came late")
                 assert bus.status().reconnects == 0
                 probe = Probe(ep, keys.event(FID)).wait_ready()
@@ -119,7 +120,7 @@ def test_router_not_there_yet_the_bus_connects_when_it_comes(tmp_path: Path) -> 
 def test_router_killed_and_restarted_publishing_resumes(tmp_path: Path) -> None:
     port = free_port()
     ep = endpoint(port)
-    router = Router(port)
+    router = Router(port, "--no-auth")
     log = EventLog(tmp_path / "events.jsonl")
     bus = Bus(FID, connect=[ep], event_log=log)
     probes: list[Probe] = []
@@ -151,7 +152,7 @@ def test_router_killed_and_restarted_publishing_resumes(tmp_path: Path) -> None:
                 assert lt.max_late_s < max(0.5, late + 0.25)
                 assert not bus.status().connected
 
-                router2 = Router(port)
+                router2 = Router(port, "--no-auth")
                 routers.append(router2)
                 t0 = time.monotonic()
                 wait_until(lambda: bus.status().connected, 15, "the bus to reconnect to the new router")
@@ -185,7 +186,7 @@ def test_a_process_with_live_queryables_exits_promptly_on_sigint() -> None:
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "ready", proc.stderr.read() if proc.stderr else ""
-        reply = send_command(m.IsolateCmd(sysid=2), formation_id=FID, connect=ep)
+        reply = send_command(m.IsolateCmd(sysid=2), formation_id=FID, connect=ep, auth=False)
         assert reply.ok and reply.detail["pid"] == proc.pid  # the queryable is live
         probe = Probe(ep, keys.state_all(FID)).wait_ready()
         try:

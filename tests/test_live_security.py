@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from tests.bus_support import Probe as ZenohProbe
-from tests.bus_support import Router, endpoint, free_port
+from tests.bus_support import Router, endpoint, free_port, usrpwd
 from tests.live_helpers import Proc, control, start_fleet, start_gcs
 
 pytestmark = pytest.mark.slow
@@ -47,7 +47,7 @@ def test_demo_link_loss_rewire_rejoin_then_failure_isolation(tmp_path: Path, pro
     demo = Proc("gcs.cli", ["demo", "--out", str(out), "--zenoh-listen", ep])
     procs.append(demo)
     demo.wait_line(r"^gcs: zenoh peer", 30.0)
-    probe = ZenohProbe(ep, "formation/demo/event").wait_ready()
+    probe = ZenohProbe(ep, "formation/demo/event", usrpwd=usrpwd()).wait_ready()
     procs.append(probe)
     demo.wait_line(r"^== gcs demo: summary ==", 150.0)
     rc = demo.proc.wait(60.0)  # it ends by itself (the figures are written after the summary)
@@ -133,21 +133,36 @@ def test_a_thousand_malformed_commands_are_answered_and_change_nothing(tmp_path:
     ep = endpoint(free_port())
     gcs, log, _ = _serve(tmp_path, procs, "--zenoh-listen", ep)
     fid = _formation_id(gcs)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([ep]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    errors = oks = silent = 0
-    with zenoh.open(conf) as session:
+    from gcs.bus import auth
+
+    creds = auth.load()
+
+    def session_of(role: str) -> zenoh.Session:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([ep]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": role,
+                                                              "password": creds.password(role)}))
+        return zenoh.open(conf)
+
+    # each verb goes in a session of its role; a key no role may query (cmd/bogus) is dropped by the
+    # access control: no reply at all, counted apart
+    errors = oks = silent = dropped = 0
+    with session_of("operate") as session, session_of("drill") as drill_session:
         deadline = time.monotonic() + 15.0  # the client connects in the background: wait for an answer
         while not [r for r in session.get(f"formation/{fid}/config", timeout=1.0) if r.ok is not None]:
             assert time.monotonic() < deadline, "the ground station's config queryable never answered"
             time.sleep(0.1)
         t0 = time.monotonic()
         for key, payload in _malformed(fid):
-            replies = list(session.get(key, payload=payload, timeout=5.0))
+            via = drill_session if key.endswith("/cmd/drill") else session
+            replies = list(via.get(key, payload=payload, timeout=5.0))
             if not replies:
-                silent += 1
+                if key.endswith("/cmd/bogus"):
+                    dropped += 1
+                else:
+                    silent += 1
             for r in replies:
                 if r.ok is not None:
                     oks += 1
@@ -161,8 +176,10 @@ def test_a_thousand_malformed_commands_are_answered_and_change_nothing(tmp_path:
         while time.monotonic() < deadline:
             time.sleep(0.05)
         sub.undeclare()
-    print(f"1000 malformed commands in {took:.1f} s: {errors} error replies, {oks} ok, {silent} unanswered")
-    assert (errors, oks, silent) == (1000, 0, 0)
+    print(f"1000 malformed commands in {took:.1f} s: {errors} error replies, {oks} ok, {silent} unanswered, "
+          f"{dropped} dropped by the access control")
+    bogus = sum(1 for key, _ in _malformed(fid) if key.endswith("/cmd/bogus"))
+    assert (errors, oks, silent, dropped) == (1000 - bogus, 0, 0, bogus)
     decisions = [e for e in map(json.loads, log.read_text().splitlines())
                  if e["kind"] not in ("service_started", "bus_connected", "vehicle_acquired",
                                       "command_rejected")]
@@ -184,7 +201,7 @@ def test_router_killed_and_restarted_the_service_flies_on_logs_everything_and_re
     procs.append(router)
     gcs, log, ctl = _serve(tmp_path, procs, "--zenoh-connect", endpoint(port))
     fid = _formation_id(gcs)
-    probe = ZenohProbe(endpoint(port), f"formation/{fid}/state/*").wait_ready()
+    probe = ZenohProbe(endpoint(port), f"formation/{fid}/state/*", usrpwd=usrpwd()).wait_ready()
     procs.append(probe)
     deadline = time.monotonic() + 15.0
     while not probe.samples("frftc.state/1"):
@@ -198,7 +215,7 @@ def test_router_killed_and_restarted_the_service_flies_on_logs_everything_and_re
     control(ctl, "restore 5")
     router2 = Router(port)
     procs.append(router2)
-    probe2 = ZenohProbe(endpoint(port), f"formation/{fid}/state/*").wait_ready()
+    probe2 = ZenohProbe(endpoint(port), f"formation/{fid}/state/*", usrpwd=usrpwd()).wait_ready()
     procs.append(probe2)
     deadline = time.monotonic() + 15.0
     while not probe2.samples("frftc.state/1"):

@@ -10,7 +10,9 @@ import sys
 import threading
 import time
 
-from gcs.bus import Bus
+import pytest
+
+from gcs.bus import Bus, auth
 from gcs.watch import WatchModel, render_plain, render_rich
 from protocol import keys
 from protocol import messages as m
@@ -20,6 +22,12 @@ from tests.test_messages import EXAMPLES
 FID = "frftc"  # the README examples' formation
 ROW_4 = ["4", "follower", "GUIDED", "yes", "ACTIVE", "up", "0.04", "0.20", "-0.30", "52"]
 
+
+
+@pytest.fixture(autouse=True)
+def credentials() -> auth.Credentials:
+    """The credentials a service creates on its first start (the session's $XDG_CONFIG_HOME)."""
+    return auth.ensure()[0]
 
 def _model() -> WatchModel:
     w = WatchModel(FID, max_events=2)
@@ -134,7 +142,7 @@ def _run_against(bus: Bus, lt: LoopThread, watch_ep: str, interrupt: bool) -> st
 def test_watch_against_the_service_peer_exits_0_on_sigint() -> None:
     ep = endpoint(free_port())
     with LoopThread() as lt:
-        text = _run_against(Bus(FID, listen=[ep]), lt, ep, interrupt=True)
+        text = _run_against(Bus(FID, listen=[ep], credentials=auth.ensure()[0]), lt, ep, interrupt=True)
     assert "ACE 1.25 m^2 s" in text and "---" in text
 
 
@@ -143,7 +151,8 @@ def test_watch_through_a_router_ends_by_itself_after_duration() -> None:
     router = Router(port)
     try:
         with LoopThread() as lt:
-            text = _run_against(Bus(FID, connect=[endpoint(port)]), lt, endpoint(port), interrupt=False)
+            text = _run_against(Bus(FID, connect=[endpoint(port)], credentials=auth.ensure()[0]), lt,
+                                endpoint(port), interrupt=False)
         assert "    4  follower" in text or " 4 " in text
     finally:
         router.stop()
@@ -170,13 +179,14 @@ def test_watch_on_a_terminal_draws_the_rich_table() -> None:
     buf = io.StringIO()
     stop = threading.Event()
     with LoopThread() as lt:
-        bus = Bus(FID, listen=[ep])
+        bus = Bus(FID, listen=[ep], credentials=auth.ensure()[0])
         feeder = threading.Thread(target=_feed, args=(bus, lt, stop), daemon=True)
         try:
             bus.start(lt.loop, lambda c: m.CommandReply.success(c.cmd))
             wait_until(lambda: bus.status().connected, 10, "the bus session")
             feeder.start()
-            assert run_watch(formation_id=FID, connect=ep, duration_s=2.5, out=buf, tty=True) == 0
+            assert run_watch(formation_id=FID, connect=ep, duration_s=2.5, out=buf, tty=True,
+                             credentials=auth.load()) == 0
         finally:
             stop.set()
             feeder.join(5)

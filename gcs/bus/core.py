@@ -84,6 +84,7 @@ class BusStatus:
     commands_failed: int
     commands_rejected: int
     commands_dropped: int
+    commands_rate_limited: int
     commands_in_flight: int
     config_queries: int
     events_logged: int
