@@ -5,7 +5,15 @@
 #                               formation, publishes on Zenoh through the router
 # Run from the repository root:  docker compose -f docker/compose.yaml up --build
 # Watch from another shell:      docker compose -f docker/compose.yaml exec gcs \
-#                                    gcs watch --connect tcp/127.0.0.1:7447
+#                                    gcs watch --connect tcp/127.0.0.1:7447 --credentials /credentials
+# Command it:                    docker compose -f docker/compose.yaml exec gcs \
+#                                    gcs cmd isolate 3 --connect tcp/127.0.0.1:7447 --credentials /credentials
+#
+# Credentials: the router creates the command plane's credentials on its first start in the
+# `credentials` volume (mode 0600; zenoh user/password + access control by role, gcs/bus/auth.py);
+# `gcs serve` and the tools in the `gcs` container read the same volume. Rotate them with
+# `docker compose ... exec gcs gcs credentials rotate --credentials /credentials`, then restart
+# `router` and `gcs`.
 #
 # Loopback only (the project's network rule): `fleet` and `gcs` join the network namespace of
 # `router` (network_mode "service:router"), so the three containers share one 127.0.0.1 and nothing
@@ -21,7 +29,8 @@ x-image: &image
 services:
   router:
     <<: *image
-    command: ["gcs", "router", "--listen", "tcp/127.0.0.1:7447"]
+    volumes: ["credentials:/credentials"]
+    command: ["gcs", "router", "--listen", "tcp/127.0.0.1:7447", "--credentials", "/credentials"]
 
   fleet:
     <<: *image
@@ -33,5 +42,9 @@ services:
     <<: *image
     network_mode: "service:router"
     depends_on: [router, fleet]
-    volumes: ["../logs:/app/logs"]
-    command: ["gcs", "serve", "--zenoh-connect", "tcp/127.0.0.1:7447", "--no-forward"]
+    volumes: ["../logs:/app/logs", "credentials:/credentials"]
+    command: ["gcs", "serve", "--zenoh-connect", "tcp/127.0.0.1:7447", "--no-forward",
+              "--credentials", "/credentials"]
+
+volumes:
+  credentials: {}

@@ -66,6 +66,11 @@ def _sec(b: dict[str, Any]) -> str:
     return f"{_f(_get(b, t, '5'), '.1f')} / {_f(_get(b, t, '100'), '.1f')} us"
 
 
+def _auth(b: dict[str, Any]) -> str:
+    r = "cmd_round_trip_ms"
+    return f"{_f(_get(b, r, 'no_auth', 'p50'), '.2f')} / {_f(_get(b, r, 'auth', 'p50'), '.2f')} ms"
+
+
 ROWS: list[Row] = [
     ("`synthesis_s` (whole FRFTC synthesis, after warm-up)",
      lambda b: _f(b.get("synthesis_s"), ".3f") + " s", ""),
@@ -87,6 +92,7 @@ ROWS: list[Row] = [
      lambda b: _f(_get(b, "link_cut_to_topology_s", "median"), ".3f") + " s", "<= 0.5 s (goal 0.25)"),
     ("`zenoh_state_latency_ms` (publish to a subscriber in another process, p50 / p99)", _zenoh, ""),
     ("`security_tick_us` (schema, one quiet tick, 5 / 100 vehicles)", _sec, ""),
+    ("`cmd_round_trip_ms` (a command query to its reply, p50 without / with credentials)", _auth, ""),
 ]
 
 

@@ -88,6 +88,12 @@ def test_services_are_wired_to_each_other() -> None:
     # gcs serve joins the router's endpoint, and forwards nowhere
     assert router.listen and gcs.zenoh_connect == router.listen, (gcs.zenoh_connect, router.listen)
     assert gcs.no_forward
+    # the router and gcs serve hold the same credentials (one volume), neither runs without them
+    assert router.credentials and gcs.credentials == router.credentials and not router.no_auth
+    mounts = {name: [v.split(":", 1) for v in services[name].get("volumes", [])]
+              for name in ("router", "gcs")}
+    for name in ("router", "gcs"):
+        assert [router.credentials] == [dst for src, dst in mounts[name] if src == "credentials"], mounts
 
 
 def test_loopback_only_in_one_network_namespace() -> None:
