@@ -289,3 +289,45 @@ def test_an_impostor_on_the_endpoint_is_noticed_by_gcs_cmd_and_gcs_watch(tmp_pat
     assert "0 vehicles" in last and "forged sample(s) rejected" in last, last
     assert re.search(r"\b([1-9]\d*) forged sample", last)
     assert "FORGED formation/imp/state/3" in last
+
+
+def test_a_router_with_the_credentials_enforces_the_same_rules(tmp_path: Path) -> None:
+    """``gcs router --credentials``: a session without them cannot join; a rogue queryable or a put
+    from an authenticated role is dropped by the router; the service's own traffic flows."""
+    from gcs.bus import Bus, send_command
+    from protocol import messages as m
+    from tests.bus_support import LoopThread, Router
+
+    creds, _ = auth.ensure(tmp_path / "creds")
+    port = free_port()
+    ep = endpoint(port)
+    router = Router(port, "--credentials", str(creds.directory))
+    try:
+        with LoopThread() as lt:
+            bus = Bus("r1", connect=[ep], credentials=creds)
+            try:
+                bus.start(lt.loop, lambda c: m.CommandReply.success(c.cmd, who="service"))
+                wait_until(lambda: bus.status().connected, 15, "the bus through the router")
+                with pytest.raises(zenoh.ZError):
+                    zenoh.open(client_conf(ep))
+                asked: list[str] = []
+                got: list[bytes] = []
+                with zenoh.open(client_conf(ep, "operate", creds.password("operate"))) as rogue, \
+                        zenoh.open(client_conf(ep, "watch", creds.password("watch"))) as watcher:
+                    q = rogue.declare_queryable("formation/r1/cmd/**", lambda qu: (
+                        asked.append(str(qu.key_expr)), qu.reply(qu.key_expr, b"{}")))
+                    sub = watcher.declare_subscriber("formation/r1/state/*", lambda s: got.append(
+                        s.payload.to_bytes()))
+                    time.sleep(0.5)
+                    reply = send_command(m.IsolateCmd(sysid=3), formation_id="r1", connect=ep, timeout_s=5,
+                                         credentials=creds)
+                    rogue.put("formation/r1/state/3", b'{"forged": true}')
+                    time.sleep(0.5)
+                    q.undeclare()
+                    sub.undeclare()
+            finally:
+                bus.close()
+    finally:
+        router.stop()
+    assert reply.ok and reply.detail == {"who": "service"}
+    assert asked == [] and got == []

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -188,3 +189,48 @@ def test_bad_arguments_exit_2_with_one_message(argv: list[str], message: str,
     err = capsys.readouterr().err
     assert message in err, err
     assert "Traceback" not in err
+
+
+def test_credentials_show_rotate_and_export(tmp_path: Path) -> None:
+    d = tmp_path / "c"
+    out = run_cli("credentials", "show", "--credentials", str(d))
+    assert out.returncode == 2 and "gcs serve creates them on its first start" in out.stderr
+    old, _ = auth.ensure(d)
+    out = run_cli("credentials", "show", "--credentials", str(d))
+    assert out.returncode == 0, out.stderr
+    assert str(d / auth.FILE_NAME) in out.stdout and "operate: set_topology, isolate, rejoin" in out.stdout
+    assert not [pw for pw in old.passwords.values() if pw in out.stdout]  # never prints a password
+    out = run_cli("credentials", "rotate", "--credentials", str(d))
+    assert out.returncode == 0 and "restart gcs serve" in out.stdout, out
+    new = auth.load(d)
+    assert new.passwords["operate"] != old.passwords["operate"] and new.service_key != old.service_key
+    out = run_cli("credentials", "export", "watch", str(tmp_path / "w"), "--credentials", str(d))
+    assert out.returncode == 0, out.stderr
+    assert set(auth.load(tmp_path / "w").passwords) == {"watch"}
+    # a watch-only copy cannot even build an operate session: exit 2 naming the missing user
+    out = run_cli("cmd", "isolate", "3", "--credentials", str(tmp_path / "w"), "--timeout", "1")
+    assert out.returncode == 2 and "no password for user 'operate'" in out.stderr, out.stderr
+
+
+def test_rotated_credentials_lock_out_the_old_ones(tmp_path: Path) -> None:
+    """A tool holding the old file after a rotation (and a service restarted with the new one)
+    cannot connect at all: exit 1 with the hint that credentials are checked at connection."""
+    d = tmp_path / "c"
+    old_copy = tmp_path / "old"
+    creds, _ = auth.ensure(d)
+    auth.export_role(creds, "operate", old_copy)
+    new = auth.rotate(d)
+    ep = endpoint(free_port())
+    with LoopThread() as lt:
+        bus = Bus(FID, listen=[ep], credentials=new)
+        try:
+            bus.start(lt.loop, lambda c: m.CommandReply.success(c.cmd))
+            wait_until(lambda: bus.status().connected, 10, "the bus session")
+            stale = run_cli("cmd", "isolate", "3", "--formation", FID, "--connect", ep, "--credentials",
+                            str(old_copy), "--timeout", "2")
+            fresh = run_cli("cmd", "isolate", "3", "--formation", FID, "--connect", ep, "--credentials",
+                            str(d), "--timeout", "5")
+        finally:
+            bus.close()
+    assert stale.returncode == 1 and "refused at connection too" in stale.stderr, stale.stderr
+    assert fresh.returncode == 0 and fresh.stdout.startswith("ok: isolate"), fresh.stderr

@@ -195,3 +195,18 @@ def test_watch_on_a_terminal_draws_the_rich_table() -> None:
     assert f"formation {FID} via {ep}" in text
     for needle in ("GUIDED", "ACE 1.25", "topology line epoch 3", "link_lost sysid 4"):
         assert needle in text, needle
+
+
+def test_a_sample_without_the_service_mac_is_listed_as_forged_not_shown() -> None:
+    key = b"k" * 32
+    model = WatchModel(FID, service_key=key)
+    state = EXAMPLES["state"].encode()
+    state_key = keys.state(FID, 4)
+    model.apply(state_key, state, auth.sample_attachment(b"x" * 32, state_key, state))  # another key
+    model.apply(state_key, state, None)  # no MAC at all
+    assert model.states == {} and model.forged == 2
+    text = render_plain(model, "ep")
+    assert "2 forged sample(s) rejected" in text and f"FORGED {state_key}" in text
+    model.apply(state_key, state, auth.sample_attachment(key, state_key, state))
+    assert list(model.states) == [4] and model.forged == 2
+    assert "NOT VERIFIED" in render_plain(WatchModel(FID), "ep")
