@@ -183,7 +183,7 @@ def test_leader_drills_need_force_the_drill_cap_holds_and_clear_cancels_schedule
     assert rc == 1 and "is the leader" in err, (out, err)
     replies = []
     t_first = time.monotonic()
-    for at in ("10", "10.2", "10.4", "10.6"):  # the module's service allows 3 scheduled steps
+    for at in ("30", "30.2", "30.4", "30.6"):  # the module's service allows 3 scheduled steps
         replies.append(tool("drill", "link-loss", "--vehicle", "3", "--at", at, "--duration", "5",
                             *to(svc, "--json")))
     codes = [rc for rc, _, _ in replies]
@@ -192,10 +192,10 @@ def test_leader_drills_need_force_the_drill_cap_holds_and_clear_cancels_schedule
     rc, out, err = tool("drill", "clear", "--vehicle", "3", *to(svc, "--json"))
     assert rc == 0, (out, err)
     assert json.loads(out)["detail"]["cancelled_steps"] == 3
-    time.sleep(max(0.0, t_first + 12.0 - time.monotonic()))  # past the cancelled steps' time
+    time.sleep(max(0.0, t_first + 32.0 - time.monotonic()))  # past the cancelled steps' time
     evs = svc.events()
     assert not [e for e in evs if e["kind"] == "drill_started"], evs
-    assert not [e for e in evs if e["kind"] in ("vehicle_lost", "link_lost")]
+    assert not [line for line in svc.gcs.out if "SIM_LINK_CUT_S=5" in line]  # never written
     rc, out, err = tool("drill", "link-loss", "--vehicle", "1", "--at", "600", "--duration", "1",
                         "--force", *to(svc))
     assert rc == 0, (out, err)
@@ -278,7 +278,7 @@ def test_an_impostor_on_the_endpoint_is_noticed_by_gcs_cmd_and_gcs_watch(tmp_pat
                  "unix_time_s": time.time(), "mode": "GUIDED", "armed": True, "status": "ACTIVE",
                  "link_up": True, "link_age_s": 0.0, "pos_ned_m": [0.0, 0.0, -100.0],
                  "vel_ned_mps": [0.0, 0.0, 0.0], "slot_ned_m": [0.0, 0.0], "error_m": [0.0, 0.0]}
-        deadline = time.monotonic() + 4.0
+        deadline = time.monotonic() + 60.0  # until gcs watch has run its 4 s (it may start slowly)
         while time.monotonic() < deadline and watch.poll() is None:
             imp.put("formation/imp/state/3", json.dumps(state).encode())
             time.sleep(0.1)

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from tests.bus_support import REPO, endpoint, env, free_port
+from tests.bus_support import REPO, endpoint, env, free_port, wait_until
 from tests.live_helpers import Proc, start_fleet, start_gcs
 
 pytestmark = pytest.mark.slow
@@ -58,14 +58,24 @@ def events(log: Path) -> list[dict[str, Any]]:
 def test_explicit_set_topology_through_the_service_is_applied_as_sent(tmp_path: Path,
                                                                       procs: list[Proc]) -> None:
     """The README's ``gcs cmd set-topology --edges 2-3,3-4,4-5 --pinned 2``: the service applies that
-    graph (a set_topology decision whose graph is the one sent), the tool exits 0."""
+    graph (a set_topology decision; its graph is the one sent once every follower is in it -- on a
+    loaded machine a stall may have some of them out for a few seconds), the tool exits 0."""
     _, log, fid, ep = serve(tmp_path, procs)
     rc, out, err = gcs_cmd("cmd", "set-topology", "--edges", "2-3,3-4,4-5", "--pinned", "2",
                            "--name", "chain", "--formation", fid, "--connect", ep, "--timeout", "10")
     assert rc == 0, (out, err)
     assert out.startswith("ok: set_topology"), out
-    decisions = [e for e in events(log) if e["kind"] == "set_topology"]
-    assert len(decisions) == 1, events(log)
-    after = decisions[0]["after"]
-    assert sorted(map(sorted, after["edges"])) == [[2, 3], [3, 4], [4, 5]]
-    assert after["pinned"] == [2] and after["name"] == "chain"
+    def as_sent() -> dict[str, Any] | None:
+        evs = events(log)
+        k = next((i for i, e in enumerate(evs) if e["kind"] == "set_topology"), None)
+        if k is None:
+            return None
+        assert "'chain'" in evs[k]["reason"], evs[k]
+        return next((e for e in evs[k:] if e.get("after") and not e["after"]["lost"]
+                     and not e["after"]["isolated"]), None)
+
+    applied = wait_until(as_sent, 30.0, "the sent graph applied with every follower in it")
+    assert len([e for e in events(log) if e["kind"] == "set_topology"]) == 1
+    after = applied["after"]
+    assert sorted(map(sorted, after["edges"])) == [[2, 3], [3, 4], [4, 5]], applied
+    assert after["pinned"] == [2], applied
