@@ -196,7 +196,7 @@ def test_resynthesis_is_installed_only_when_optimal(warm: None, monkeypatch: pyt
         assert last.kind is K.GAIN_UPDATED and last.covered and last.interval[1] >= 7.0
         assert r.loop.ctl.law is not K0 and r.loop.design.ok
         # now a failing synthesis: the gain stays
-        import gcs.control.design_cache as dc
+        import gcs.control.design.design_cache as dc
 
         class Failed:
             ok, status = False, "infeasible"

@@ -8,7 +8,7 @@ Commands (:func:`control_command`):
 * ``restore [SYSID]`` -> ``ok [SYSID...]``: SIM_LINK_CUT = 0 for that vehicle (or every cut one);
   the restored sysids are listed (none: ``ok``);
 * ``cut SYSID`` -> ``ok SYSID SIM_LINK_CUT 1``;
-* ``stats [PAGE]`` -> JSON of :meth:`vehicle_sim.stats.FleetStats.page`: the fleet's counters, the
+* ``stats [PAGE]`` -> JSON of :meth:`vehicle_sim.endpoint.stats.FleetStats.page`: the fleet's counters, the
   counters summed over every vehicle (``totals``) and the per-vehicle counters of
   :data:`STATS_PER_PAGE` vehicles (sysid order), with ``page`` and ``pages``; ask ``stats 2`` ... for
   the rest of a large fleet;
