@@ -270,6 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve_cli.add_parsers(sub)
     bus_cli.add_parsers(sub)
     demo.add_demo_parser(sub)
+    from gcs.drills.cli import add_parser as add_drills_parser
+
+    add_drills_parser(sub)
     return p
 
 

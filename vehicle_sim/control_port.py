@@ -8,6 +8,10 @@ Commands (:func:`control_command`):
 * ``restore [SYSID]`` -> ``ok [SYSID...]``: SIM_LINK_CUT = 0 for that vehicle (or every cut one);
   the restored sysids are listed (none: ``ok``);
 * ``cut SYSID`` -> ``ok SYSID SIM_LINK_CUT 1``;
+* ``push SYSID NORTH_M EAST_M`` -> ``ok SYSID N E``: move the vehicle by (NORTH_M, EAST_M) metres
+  at once (heading, speed and mode kept; the new north/east position, m, in the reply) -- a drill
+  for a vehicle far off its slot (``gcs drills``: a rejoin from 150 m off); each offset at most
+  :data:`PUSH_MAX_M` in size;
 * ``stats [PAGE]`` -> JSON of :meth:`vehicle_sim.stats.FleetStats.page`: the fleet's counters, the
   counters summed over every vehicle (``totals``) and the per-vehicle counters of
   :data:`STATS_PER_PAGE` vehicles (sysid order), with ``page`` and ``pages``; ask ``stats 2`` ... for
@@ -26,21 +30,25 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 from typing import TYPE_CHECKING, Any
 
 from protocol import mavlink as mav
 from protocol.net import is_loopback_host
+from vehicle_sim.dynamics import make_state
 from vehicle_sim.params import ParamError
 
 if TYPE_CHECKING:
     from vehicle_sim.fleet import Fleet
     from vehicle_sim.link import VehicleLink
 
-__all__ = ["REPLY_MAX", "STATS_PER_PAGE", "ControlError", "ControlProtocol", "control_command",
+__all__ = ["PUSH_MAX_M", "REPLY_MAX", "STATS_PER_PAGE", "ControlError", "ControlProtocol", "control_command",
            "open_control_port"]
 
 #: Largest reply (bytes): one datagram that every ``nc -u`` reads whole.
 REPLY_MAX = 8192
+#: Largest ``push`` offset per axis, m (a typo must not send a vehicle to the other side of the map).
+PUSH_MAX_M = 5000.0
 #: Vehicles per ``stats`` page (about 1.1 kB of counters each).
 STATS_PER_PAGE = 5
 
@@ -58,6 +66,16 @@ def _link(fleet: Fleet, word: str) -> VehicleLink:
         return fleet.link(sysid)
     except KeyError:
         raise ControlError(f"no vehicle with sysid {sysid}") from None
+
+
+def _offset(word: str) -> float:
+    try:
+        v = float(word)
+    except ValueError:
+        raise ControlError(f"bad offset {word!r}") from None
+    if not (math.isfinite(v) and abs(v) <= PUSH_MAX_M):
+        raise ControlError(f"offset {word} m outside [-{PUSH_MAX_M:g}, {PUSH_MAX_M:g}]")
+    return v
 
 
 def control_command(fleet: Fleet, line: str) -> str:
@@ -94,6 +112,12 @@ def _command(fleet: Fleet, line: str) -> str:
         lk = _link(fleet, args[0])
         lk.set_param_local(mav.SIM_LINK_CUT, 1.0, fleet.now())
         return f"ok {lk.sysid} {mav.SIM_LINK_CUT} 1"
+    if cmd == "push" and len(args) == 3:
+        lk = _link(fleet, args[0])
+        dn, de = _offset(args[1]), _offset(args[2])
+        st = lk.vehicle.state
+        lk.vehicle.state = make_state(st.north_m + dn, st.east_m + de, st.alt_m, st.speed_mps, st.psi_v_rad)
+        return f"ok {lk.sysid} {lk.vehicle.state.north_m:.1f} {lk.vehicle.state.east_m:.1f}"
     if cmd == "set" and len(args) == 3:
         targets = fleet.links if args[0] == "*" else [_link(fleet, args[0])]
         try:
