@@ -12,7 +12,7 @@ SHELL       := /bin/bash
 # (about 90 s) without pages of "Requirement already satisfied".
 PIP_LOG := { grep -E --line-buffered '^(Collecting|Successfully installed|ERROR)' || true; }
 
-.PHONY: demo table3 test bench lint clean
+.PHONY: demo drills table3 test bench lint clean
 
 # Editable install (a .pth file, see pyproject.toml): `.venv/bin/gcs` runs the working tree, so
 # edits take effect without re-running make; the stamp only tracks pyproject.toml's dependencies.
@@ -34,6 +34,11 @@ $(STAMP): pyproject.toml
 # The live drill: 5 vehicles + gcs serve + Zenoh, link loss (Fig. 13) and failure (Fig. 14); < 2 min.
 demo: $(STAMP)
 	$(VENV)/bin/gcs demo --out demo-out
+
+# The drill matrix (issue 13): every drill of gcs/drills/default.toml in a fresh loopback formation;
+# report.json, report.md and one figure per drill in drills-out/ (about 14 min, exit 1 if one failed).
+drills: $(STAMP)
+	$(VENV)/bin/gcs drills run --out drills-out
 
 # The offline reproduction of Table 3 and Figs. 5-14.
 table3: $(STAMP)
@@ -58,4 +63,4 @@ lint: $(STAMP)
 	$(VENV)/bin/mypy gcs vehicle_sim protocol tests
 
 clean:
-	rm -rf $(VENV) $(OUT) demo-out bench.json .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(OUT) demo-out drills-out bench.json .pytest_cache .mypy_cache .ruff_cache

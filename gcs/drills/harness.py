@@ -426,9 +426,11 @@ def fly_drill(drill: Drill, out: Path, *, say: Callable[[str], None] = print,
             with contextlib.suppress(Exception):
                 session.close()
         codes: dict[str, int | None] = {}
-        for proc in (fleet, serve):
+        pids: dict[str, int] = {}
+        for proc in (serve, fleet):  # the service first: the fleet's exit is no link loss to it
             if proc is not None:
                 codes[proc.name] = proc.stop()
+                pids[proc.name] = proc.proc.pid
         reader.join(1.0)
         fwd.close()
         timings["stop_s"] = clock() - t_end
@@ -441,7 +443,7 @@ def fly_drill(drill: Drill, out: Path, *, say: Callable[[str], None] = print,
     return DrillResult(
         name=drill.name, description=drill.description, passed=passed, verdicts=verdicts, recording=rec,
         error=error, settle_s=settle_s, timings=timings, actions=actions_log,
-        crosscheck=_crosscheck(out / "events.jsonl", obs, rec, codes),
+        crosscheck=dict(_crosscheck(out / "events.jsonl", obs, rec, codes), pids=pids),
         load_avg={"start": load0, "end": list(os.getloadavg())},
         window_s=(0.0, drill.last_action_s), out_dir=str(out))
 

@@ -34,6 +34,7 @@ Expectations (``type``), evaluated by :mod:`gcs.drills.measure`; times are s fro
   time in ``[from_s, by_s]``;
 * ``final_mode``: the listed vehicles are in ``mode`` (HEARTBEAT custom_mode) at the end, having
   been in it for ``hold_s`` s after ``from_s``;
+* ``mode_absent``: no listed vehicle reports ``mode`` (HEARTBEAT) at any time in the window;
 * ``status_absent``: no listed vehicle is published with a ``status`` (e.g. ``"lost"``) in the window;
 * ``command_ok``: every command the drill sent over Zenoh was accepted;
 * ``topology``: after the last command, the published topology has exactly ``edges`` and ``pinned``.
@@ -202,6 +203,12 @@ class FinalMode(_Exp):
     hold_s: float = Field(3.0, ge=0.0, le=600.0)
 
 
+class ModeAbsent(_Window):
+    type: Literal["mode_absent"]
+    sysids: Selection = "all"
+    mode: str = Field(min_length=1, max_length=32)
+
+
 class StatusAbsent(_Window):
     type: Literal["status_absent"]
     sysids: Selection = "all"
@@ -218,8 +225,8 @@ class TopologyIs(_Exp):
     pinned: list[Sysid]
 
 
-Expectation = Annotated[DecisionOccurs | DecisionAbsent | ErrorMax | Recovery | FinalMode | StatusAbsent
-                        | CommandOk | TopologyIs, Field(discriminator="type")]
+Expectation = Annotated[DecisionOccurs | DecisionAbsent | ErrorMax | Recovery | FinalMode | ModeAbsent
+                        | StatusAbsent | CommandOk | TopologyIs, Field(discriminator="type")]
 
 
 # ------------------------------------------------------------------------------------ drills
@@ -354,7 +361,8 @@ def _loc(loc: tuple[Any, ...]) -> str:
 
 
 _TAGS = {"cut", "restore", "set", "fault", "push", "stall", "mode", "isolate", "rejoin", "set_topology",
-         "decision_occurs", "decision_absent", "error_max", "recovery", "final_mode", "status_absent",
+         "decision_occurs", "decision_absent", "error_max", "recovery", "final_mode", "mode_absent",
+         "status_absent",
          "command_ok", "topology"}
 
 

@@ -28,6 +28,7 @@ from gcs.drills.matrix import (
     ErrorMax,
     Expectation,
     FinalMode,
+    ModeAbsent,
     Recovery,
     StatusAbsent,
     TopologyIs,
@@ -148,6 +149,22 @@ def evaluate(e: Expectation, drill: Drill, rec: Recording, now_s: float, final: 
         return _recovery(e, drill, rec, now_s, final)
     if isinstance(e, FinalMode):
         return _final_mode(e, drill, rec, now_s, final)
+    if isinstance(e, ModeAbsent):
+        hi = min(now_s, _end(e.to_s, rec))
+        in_mode: list[tuple[float, int]] = []
+        for s in drill.select(e.sysids):
+            hist = rec.modes.get(s, [])
+            for k, (t, m) in enumerate(hist):
+                t_next = hist[k + 1][0] if k + 1 < len(hist) else math.inf
+                if m == e.mode and t <= hi and t_next >= e.from_s:  # in the mode at some time of the window
+                    in_mode.append((max(t, e.from_s), s))
+        in_mode.sort()
+        closed = _closed(e.to_s, now_s, final)
+        passed = False if in_mode else (True if closed else None)
+        first_txt = (f"sysid {in_mode[0][1]} in {e.mode} at t = {in_mode[0][0]:.2f} s" if in_mode
+                 else f"nobody in {e.mode}")
+        detail = f"{first_txt}, {_window_txt(e.from_s, e.to_s)}"
+        return Verdict(e.type, passed, sorted({b[1] for b in in_mode}), [], "sysids", detail, e.why)
     if isinstance(e, StatusAbsent):
         hi = min(now_s, _end(e.to_s, rec))
         bad = [(t, s, st) for s in drill.select(e.sysids) for t, st in rec.statuses.get(s, [])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -123,7 +124,9 @@ def write_report(results: list[DrillResult], out: Path, *, wall_s: float, load_s
                  figures: bool = True) -> dict[str, Any]:
     drills = [drill_dict(r) for r in results]
     doc = _clean({
-        "schema": "frftc.drills/1", "matrix": matrix, "passed": sum(1 for d in drills if d["passed"]),
+        "schema": "frftc.drills/1", "matrix": matrix,
+        "date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "passed": sum(1 for d in drills if d["passed"]),
         "failed": sum(1 for d in drills if not d["passed"]), "wall_s": wall_s,
         "load_avg": {"start": load_start, "end": load_end}, "interrupted": interrupted, "drills": drills,
     })
