@@ -145,34 +145,48 @@ class _Proc:
         return self.proc.returncode
 
 
+Series = tuple[np.ndarray, np.ndarray]
+
+
 class _Observer:
-    """Thread-safe collector of what the forwarding port and Zenoh show (arrival times, monotonic)."""
+    """Thread-safe collector of what the forwarding port and Zenoh show.
+
+    Every sample is kept raw with its arrival time (harness monotonic s) and its sender's own stamp
+    (the vehicle's ``time_boot_ms``, the service's ``t_s``); :meth:`recording` dates each sample by
+    its stamp plus the smallest arrival-minus-stamp offset seen from that sender (the least-delayed
+    sample), so frames queued behind a stalled process are not mistaken for fresh ones."""
 
     def __init__(self, drill: Drill, clock: Callable[[], float]) -> None:
         self.drill = drill
         self.clock = clock
         self.lock = threading.Lock()
-        self.fwd_pos: dict[int, tuple[float, float, float, float, float]] = {}  # t, n, e, vn, ve
-        self.err: dict[int, list[tuple[float, float]]] = {s: [] for s in drill.sysids}
-        self.svc_err: dict[int, list[tuple[float, float]]] = {s: [] for s in drill.sysids}
+        #: per vehicle: (arrival, boot_s, north, east, vn, ve) from LOCAL_POSITION_NED
+        self.fwd: dict[int, list[tuple[float, float, float, float, float, float]]] = {
+            s: [] for s in drill.sysids}
+        self.off_vehicle: dict[int, float] = {}
+        #: per vehicle: (arrival, t_s, slot_n, slot_e, |published error|, status) from state/<sysid>
+        self.state: dict[int, list[tuple[float, float, float, float, float, str]]] = {
+            s: [] for s in drill.sysids}
+        self.off_service = math.inf
         self.modes: dict[int, list[tuple[float, str]]] = {s: [] for s in drill.sysids}
-        self.statuses: dict[int, list[tuple[float, str]]] = {s: [] for s in drill.sysids}
         self.events: list[tuple[float, dict[str, Any]]] = []
-        self.topologies: list[tuple[float, list[tuple[int, int]], list[int]]] = []
+        self.topologies: list[tuple[float, float, list[tuple[int, int]], list[int]]] = []
         self.bad_payloads = 0
         self.tool_addr: tuple[str, int] | None = None
         self.frames = 0
         self.bus_wall_s: tuple[float, float] = (math.inf, -math.inf)  # the subscription's life, unix s
 
-    # forwarding port
+    # forwarding port (its reader thread)
     def on_frame(self, msg: Any, t: float) -> None:
         sid = msg.get_srcSystem()
-        if sid not in self.err:
+        if sid not in self.fwd:
             return
         kind = msg.get_type()
         if kind == "LOCAL_POSITION_NED":
+            boot = msg.time_boot_ms / 1000.0
             with self.lock:
-                self.fwd_pos[sid] = (t, float(msg.x), float(msg.y), float(msg.vx), float(msg.vy))
+                self.fwd[sid].append((t, boot, float(msg.x), float(msg.y), float(msg.vx), float(msg.vy)))
+                self.off_vehicle[sid] = min(self.off_vehicle.get(sid, math.inf), t - boot)
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == mav.VEHICLE_COMPID:
             name = ardupilot.mode_name(int(msg.custom_mode))
             with self.lock:
@@ -185,32 +199,25 @@ class _Observer:
         t = self.clock()
         try:
             d = json.loads(payload)
-            sid = int(d["sysid"])
-            slot = d["slot_ned_m"]
-            err = d["error_m"]
+            sid, t_s = int(d["sysid"]), float(d["t_s"])
+            slot = (float(d["slot_ned_m"][0]), float(d["slot_ned_m"][1]))
+            err = math.hypot(float(d["error_m"][0]), float(d["error_m"][1]))
             status = str(d["status"]).lower()
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, IndexError):
             self.bad_payloads += 1
             return
-        if sid not in self.err:
+        if sid not in self.state:
             return
         with self.lock:
-            hist = self.statuses[sid]
-            if not hist or hist[-1][1] != status:
-                hist.append((t, status))
-            if err is not None and None not in err:
-                self.svc_err[sid].append((t, math.hypot(float(err[0]), float(err[1]))))
-            fp = self.fwd_pos.get(sid)
-            if fp is not None and slot is not None and None not in slot and t - fp[0] <= _FWD_STALE_S:
-                dt = t - fp[0]
-                n, e = fp[1] + fp[3] * dt, fp[2] + fp[4] * dt
-                self.err[sid].append((t, math.hypot(n - float(slot[0]), e - float(slot[1]))))
+            self.state[sid].append((t, t_s, slot[0], slot[1], err, status))
+            self.off_service = min(self.off_service, t - t_s)
 
     def on_event(self, payload: bytes) -> None:
         t = self.clock()
         try:
             d = json.loads(payload)
             str(d["kind"])
+            float(d["t_s"])
         except (ValueError, KeyError, TypeError):
             self.bad_payloads += 1
             return
@@ -221,40 +228,79 @@ class _Observer:
         t = self.clock()
         try:
             d = json.loads(payload)
+            t_s = float(d["t_s"])
             edges = [(int(a), int(b)) for a, b in d["edges"]]
             pinned = [int(p) for p in d["pinned"]]
         except (ValueError, KeyError, TypeError):
             self.bad_payloads += 1
             return
         with self.lock:
-            self.topologies.append((t, edges, pinned))
+            self.topologies.append((t, t_s, edges, pinned))
+
+    def _service_time(self, t_arr: float, t_s: float) -> float:
+        """When the service stamped ``t_s`` (harness clock); the arrival time until a state came."""
+        return t_s + self.off_service if math.isfinite(self.off_service) else t_arr
+
+    def errors(self) -> tuple[dict[int, Series], dict[int, Series]]:
+        """Per vehicle (times, |forwarding-port position - published slot|) at each published slot's
+        time, and (times, |published error|); caller holds the lock."""
+        out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        svc: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for s in self.drill.sysids:
+            st = np.asarray(self.state[s], dtype=object).reshape(-1, 6)
+            ts = st[:, 1].astype(float) + self.off_service if st.size else np.empty(0)
+            svc[s] = (ts, st[:, 4].astype(float) if st.size else np.empty(0))
+            fw = np.asarray(self.fwd[s], dtype=float).reshape(-1, 6)
+            if not st.size or not fw.size:
+                out[s] = (np.empty(0), np.empty(0))
+                continue
+            tf = fw[:, 1] + self.off_vehicle[s]
+            order = np.argsort(tf, kind="stable")
+            tf, fw = tf[order], fw[order]
+            k = np.clip(np.searchsorted(tf, ts), 1, tf.size - 1) if tf.size > 1 else np.zeros(ts.size, int)
+            if tf.size > 1:  # the nearer of the two neighbours
+                k = np.where(np.abs(tf[k - 1] - ts) < np.abs(tf[k] - ts), k - 1, k)
+            dt = ts - tf[k]
+            n = fw[k, 2] + fw[k, 4] * dt
+            e = fw[k, 3] + fw[k, 5] * dt
+            err = np.hypot(n - st[:, 2].astype(float), e - st[:, 3].astype(float))
+            out[s] = (ts, np.where(np.abs(dt) <= _FWD_STALE_S, err, np.nan))
+        return out, svc
 
     def worst_now(self, t: float, max_age_s: float = 0.5) -> float:
-        """The worst follower error among the latest samples (inf if one has none that fresh)."""
+        """The worst follower error among the latest published slots (inf if one has none that
+        fresh): the settle test, on a formation that is not being drilled yet."""
         with self.lock:
             worst = 0.0
             for s in self.drill.followers:
-                hist = self.err[s]
-                if not hist or t - hist[-1][0] > max_age_s:
+                st, fw = self.state[s], self.fwd[s]
+                if not st or not fw or t - st[-1][0] > max_age_s or t - fw[-1][0] > max_age_s:
                     return math.inf
-                worst = max(worst, hist[-1][1])
+                _, _, sn, se, _, _ = st[-1]
+                ta, _, n, e, vn, ve = fw[-1]
+                dt = st[-1][0] - ta
+                worst = max(worst, math.hypot(n + vn * dt - sn, e + ve * dt - se))
             return worst
 
     def recording(self, t0: float, end: float, commands: list[CommandSent], pending: int) -> Recording:
         with self.lock:
-            def arr(h: list[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
-                a = np.asarray(h, dtype=float).reshape(-1, 2)
-                return a[:, 0] - t0, a[:, 1]
-
-            decisions = [DecisionSeen(t - t0, str(d["kind"]), d.get("sysid"), str(d.get("reason", "")))
-                         for t, d in self.events]
+            errors, svc = self.errors()
+            decisions = [DecisionSeen(self._service_time(t, float(d["t_s"])) - t0, str(d["kind"]),
+                                      d.get("sysid"), str(d.get("reason", ""))) for t, d in self.events]
+            decisions.sort(key=lambda x: x.t_s)
+            statuses: dict[int, list[tuple[float, str]]] = {}
+            for s, hist in self.state.items():
+                seq: list[tuple[float, str]] = []
+                for t, t_s, _, _, _, status in hist:
+                    if not seq or seq[-1][1] != status:
+                        seq.append((self._service_time(t, t_s) - t0, status))
+                statuses[s] = seq
             return Recording(
-                errors={s: arr(h) for s, h in self.err.items()},
-                service_errors={s: arr(h) for s, h in self.svc_err.items()},
+                errors={s: (t - t0, e) for s, (t, e) in errors.items()},
+                service_errors={s: (t - t0, e) for s, (t, e) in svc.items()},
                 modes={s: [(t - t0, m) for t, m in h] for s, h in self.modes.items()},
-                statuses={s: [(t - t0, m) for t, m in h] for s, h in self.statuses.items()},
-                decisions=decisions,
-                topologies=[(t - t0, e, p) for t, e, p in self.topologies],
+                statuses=statuses, decisions=decisions,
+                topologies=[(self._service_time(t, t_s) - t0, e, p) for t, t_s, e, p in self.topologies],
                 commands=list(commands), commands_pending=pending, end_s=end - t0)
 
 
