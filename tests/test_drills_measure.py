@@ -82,10 +82,13 @@ def test_recovery() -> None:
     assert _one(e, never, now=25.0, final=False) is None  # it may still come back by 30 s
     assert _one(e, never, now=33.5, final=False) is False
     assert _one(e, back, now=23.0, final=False) is True  # held 3 s from 19.1 s: decided early
-    # a follower that stops reporting is not known to be within
+    # a follower that stops reporting (4, from 15 s) is not known to be within
     t = np.arange(-2.0, 40.0, 0.1)
-    gap = Recording(errors={3: (t[t < 15.0], np.full(int((t < 15.0).sum()), 1.0))}, end_s=40.0)
-    assert _one(dict(e, from_s=14.0), gap) is False
+    early = t < 15.0
+    gap = Recording(errors={3: (t, np.full(t.size, 1.0)), 4: (t[early], np.full(int(early.sum()), 1.0))},
+                    end_s=40.0)
+    assert _one(dict(e, sysids=[3, 4], from_s=14.0, by_s=30.0), gap) is False
+    assert _one(dict(e, sysids=[3, 4], from_s=10.0, by_s=30.0), gap) is True  # 10-15 s: both reported
 
 
 def test_final_mode_and_mode_absent() -> None:
@@ -107,7 +110,7 @@ def test_final_mode_and_mode_absent() -> None:
 
 
 def test_status_absent() -> None:
-    ok = {s: [(-5.0, "active")] for s in range(1, 6)}
+    ok = {s: [(-5.0, "active"), (3.0, "rejoining"), (4.0, "active")] for s in range(1, 6)}
     lost = {**ok, 4: [(-5.0, "active"), (0.3, "lost"), (1.0, "active")]}
     e = {"type": "status_absent", "sysids": "all", "status": ["lost", "isolated"], "to_s": 12.0}
     assert _one(e, Recording(statuses=ok, end_s=12.0)) is True
@@ -132,7 +135,7 @@ def test_command_ok() -> None:
 
 
 def test_topology() -> None:
-    e = {"type": "topology", "edges": [[2, 3], [3, 4], [4, 5]], "pinned": [2]}
+    e = {"type": "topology", "edges": [[4, 5], [3, 2], [4, 3]], "pinned": [2]}  # any order, any direction
     acts = [{"at_s": 0.0, "do": "set_topology", "edges": [[2, 3], [3, 4], [4, 5]], "pinned": [2]}]
     full = [(-3.0, [(2, 3), (2, 4), (2, 5), (3, 4), (3, 5), (4, 5)], [2, 3, 4, 5])]
     applied = Recording(topologies=[*full, (0.1, [(4, 3), (2, 3), (5, 4)], [2])],

@@ -267,10 +267,27 @@ class _Observer:
             out[s] = (ts, np.where(np.abs(dt) <= _FWD_STALE_S, err, np.nan))
         return out, svc
 
-    def worst_now(self, t: float, max_age_s: float = 0.5) -> float:
-        """The worst follower error among the latest published slots (inf if one has none that
-        fresh): the settle test, on a formation that is not being drilled yet."""
+    def unsettled(self) -> str:
+        """Why the formation is not settled (for the error message)."""
         with self.lock:
+            for s in self.drill.sysids:
+                modes, st = self.modes[s], self.state[s]
+                mode = modes[-1][1] if modes else "unknown"
+                status = st[-1][5] if st else "unknown"
+                if mode != "GUIDED" or status != "active":
+                    return f"vehicle {s} in {mode}, published {status}"
+        return "followers off their slots"
+
+    def worst_now(self, t: float, max_age_s: float = 0.5) -> float:
+        """The worst follower error among the latest published slots: the settle test, on a
+        formation that is not being drilled yet. inf while a vehicle is not in GUIDED or not
+        published as active (a stall of the machine itself may have upset the formation), or has no
+        sample that fresh."""
+        with self.lock:
+            for s in self.drill.sysids:
+                modes, st = self.modes[s], self.state[s]
+                if not modes or modes[-1][1] != "GUIDED" or not st or st[-1][5] != "active":
+                    return math.inf
             worst = 0.0
             for s in self.drill.followers:
                 st, fw = self.state[s], self.fwd[s]
@@ -411,8 +428,9 @@ def fly_drill(drill: Drill, out: Path, *, say: Callable[[str], None] = print,
                 held_from = None
             if now - t_settle0 > settle_timeout:
                 worst = obs.worst_now(now)
-                raise HarnessError(f"the formation did not settle within {settle_timeout:g} s (worst "
-                                   f"follower error now {worst:.1f} m, bound {drill.settle_m:g} m)")
+                raise HarnessError(f"the formation did not settle within {settle_timeout:g} s (every "
+                                   f"vehicle GUIDED and active, followers within {drill.settle_m:g} m; "
+                                   f"now {obs.unsettled()}, worst follower error {worst:.1f} m)")
             time.sleep(0.05)
         settle_s = clock() - t_settle0
         say(f"[drills] {drill.name}: settled in {settle_s:.1f} s, flying the drill")
