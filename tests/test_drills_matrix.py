@@ -69,6 +69,13 @@ def test_bad_fields_are_refused_naming_the_field(raw: dict[str, object], field: 
     assert "\n" not in msg
 
 
+def test_a_window_past_the_horizon_is_refused() -> None:
+    with pytest.raises(MatrixError, match=r"expect\[0\] \(error_max\) is decided at 40 s, after horizon_s"):
+        parse_matrix(_with(expect=[{"type": "error_max", "max_m": 5.0, "to_s": 40.0}])).drills()
+    with pytest.raises(MatrixError, match=r"expect\[0\] \(recovery\) is decided at 31 s"):
+        parse_matrix(_with(expect=[{"type": "recovery", "within_m": 5.0, "by_s": 28.0}])).drills()
+
+
 def test_only_names_unknown_drills() -> None:
     with pytest.raises(MatrixError, match="--only: no drill named 'nope'"):
         parse_matrix(_with()).drills(["nope"])

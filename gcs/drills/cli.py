@@ -58,14 +58,13 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         _err(f"--out {out}: cannot create or write this directory: {exc.strerror or exc}")
         return 2
-    from gcs.drills.harness import DrillResult, fly_drill
-    from gcs.drills.report import write_report
-
     load0 = list(os.getloadavg())
     t0 = time.monotonic()
-    results: list[DrillResult] = []
+    results: list[Any] = []
     interrupted = False
     try:
+        from gcs.drills.harness import fly_drill  # the service's imports: seconds on a loaded machine
+
         for i, d in enumerate(drills, start=1):
             _say(f"[drills] {i}/{len(drills)} {d.name}: {d.description}")
             r = fly_drill(d, out / d.name, say=_say)
@@ -77,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         interrupted = True
         _say("[drills] interrupted: writing the report of the drills done so far")
+    from gcs.drills.report import write_report
+
     doc = write_report(results, out, wall_s=time.monotonic() - t0, load_start=load0,
                        load_end=list(os.getloadavg()), interrupted=interrupted,
                        matrix=str(args.matrix or "gcs/drills/default.toml"), figures=not args.no_plots)

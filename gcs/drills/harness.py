@@ -645,6 +645,7 @@ def _crosscheck(log_path: Path, obs: _Observer, rec: Recording,
             k = np.clip(np.searchsorted(ts, t), 0, ts.size - 1)
             resid += np.abs(err - es[k]).tolist()
     r = np.asarray(resid)
+    r = r[np.isfinite(r)]  # a published slot without a fresh forwarded position has no residual
     return {
         "events_on_bus": len(bus), "events_in_log": len(logged), "bad_log_lines": bad_lines,
         "in_log_not_on_bus": sorted(str(e) for e in log_while_subscribed - bus)[:20],

@@ -345,6 +345,13 @@ def _check_resolved(d: Drill) -> None:
     if d.last_action_s > horizon:
         raise MatrixError(f"drill {d.name!r}: horizon_s ({horizon:g}) ends before the last action "
                           f"({d.last_action_s:g} s)")
+    for i, e in enumerate(d.expect):
+        to_s = getattr(e, "to_s", None)
+        if isinstance(e, Recovery):
+            to_s = e.by_s + e.hold_s
+        if to_s is not None and to_s > horizon + 1e-9:
+            raise MatrixError(f"drill {d.name!r}: expect[{i}] ({e.type}) is decided at {to_s:g} s, after "
+                              f"horizon_s ({horizon:g} s)")
 
 
 def _loc(loc: tuple[Any, ...]) -> str:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.drills.harness import DrillResult
+from protocol.messages import SERVICE_EVENT_KINDS
 
 __all__ = ["drill_dict", "write_figure", "write_report"]
 
@@ -92,14 +93,12 @@ def write_figure(r: DrillResult, out: Path) -> Path:
         ax.plot(t, err, lw=1.0, label=f"follower {s}")
     lo, hi = r.window_s
     ax.axvspan(lo, max(hi, lo + 0.05), color="orange", alpha=0.2, label="drill window")
-    marked: set[str] = set()
     for d in rec.decisions:
-        if d.kind.startswith(("service_", "bus_", "vehicle_acquired", "command_", "drill_")):
+        if d.kind in SERVICE_EVENT_KINDS:  # life cycle, commands, the bus: not decisions
             continue
         ax.axvline(d.t_s, color="k", lw=0.6, ls="--")
         ax.text(d.t_s, 1.0, f" {d.kind}" + (f" {d.sysid}" if d.sysid else ""), rotation=90, va="top",
                 ha="left", fontsize=6, transform=ax.get_xaxis_transform())
-        marked.add(d.kind)
     for v in r.verdicts:
         bound = getattr(v, "bound", None)
         if v.type == "error_max" and isinstance(bound, int | float):
