@@ -14,7 +14,8 @@ from gcs.drills.measure import CommandSent, DecisionSeen, Recording, evaluate, e
 
 def _drill(expect: list[dict[str, Any]], actions: list[dict[str, Any]] | None = None) -> Drill:
     acts = actions or [{"at_s": 0.0, "do": "cut", "sysid": 3}, {"at_s": 8.0, "do": "restore", "sysid": 3}]
-    (d,) = parse_matrix({"drill": [{"name": "d", "horizon_s": 100.0, "actions": acts, "expect": expect}]}).drills()
+    raw = {"drill": [{"name": "d", "horizon_s": 100.0, "actions": acts, "expect": expect}]}
+    (d,) = parse_matrix(raw).drills()
     return d
 
 
