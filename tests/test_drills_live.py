@@ -20,9 +20,12 @@ from gcs.service.harness import REPO_ROOT
 pytestmark = pytest.mark.xdist_group("live")  # one live set-up at a time (as tests/test_live_*.py)
 
 MATRIX = """
+# --reacquire: this test is about the harness; a formation that a host stall breaks at its start
+# (every link "lost" at once on a loaded machine: issue 13 item 2, the schema's) then comes back and settles
 [defaults]
 horizon_s = 8.0
 settle_timeout_s = 30.0
+serve_args = ["--reacquire"]
 
 [[drill]]
 name = "cut_1s"

@@ -40,6 +40,11 @@ def test_decision_occurs_and_absent() -> None:
     assert _one({"type": "decision_absent", "kind": "isolate"}, rec) is True
     assert _one({"type": "decision_absent", "kind": "link_lost"}, rec) is False
     assert _one({"type": "decision_absent", "kind": "rejoin", "from_s": 13.0}, rec) is True
+    # stamped a tick before the command that caused it was sent (t = 0): still inside the window
+    early = Recording(decisions=[DecisionSeen(-0.011, "operator_isolate", 3)], end_s=5.0)
+    assert _one({"type": "decision_occurs", "kind": "operator_isolate", "sysid": 3}, early) is True
+    before = Recording(decisions=[DecisionSeen(-1.5, "link_lost", 3)], end_s=5.0)  # before the drill
+    assert _one({"type": "decision_absent", "kind": "link_lost"}, before) is True
     # undecided until the window closes (absent) or the event comes (occurs)
     iso = {"type": "decision_absent", "kind": "isolate", "to_s": 30.0}
     assert _one(iso, rec, now=20.0, final=False) is None

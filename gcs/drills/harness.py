@@ -430,7 +430,9 @@ def fly_drill(drill: Drill, out: Path, *, say: Callable[[str], None] = print,
                 worst = obs.worst_now(now)
                 raise HarnessError(f"the formation did not settle within {settle_timeout:g} s (every "
                                    f"vehicle GUIDED and active, followers within {drill.settle_m:g} m; "
-                                   f"now {obs.unsettled()}, worst follower error {worst:.1f} m)")
+                                   f"now {obs.unsettled()}"
+                                   + (f", worst follower error {worst:.1f} m)" if math.isfinite(worst)
+                                      else ")"))
             time.sleep(0.05)
         settle_s = clock() - t_settle0
         say(f"[drills] {drill.name}: settled in {settle_s:.1f} s, flying the drill")

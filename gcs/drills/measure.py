@@ -34,7 +34,12 @@ from gcs.drills.matrix import (
     TopologyIs,
 )
 
-__all__ = ["DecisionSeen", "Recording", "Verdict", "evaluate", "evaluate_all"]
+__all__ = ["STAMP_TOLERANCE_S", "DecisionSeen", "Recording", "Verdict", "evaluate", "evaluate_all"]
+
+#: A decision is dated by the service's stamp, its tick's time (a 20 ms grid at 50 Hz) mapped with the
+#: least-delayed offset: one taken on a command sent at t = 0 can be stamped up to a tick earlier. A
+#: decision window opens this much before its ``from_s``, s.
+STAMP_TOLERANCE_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -114,7 +119,7 @@ def _window_txt(from_s: float, to_s: float | None) -> str:
 
 
 def _matches(d: DecisionSeen, kind: str, sysid: int | None, lo: float, hi: float) -> bool:
-    return d.kind == kind and (sysid is None or d.sysid == sysid) and lo <= d.t_s <= hi
+    return d.kind == kind and (sysid is None or d.sysid == sysid) and lo - STAMP_TOLERANCE_S <= d.t_s <= hi
 
 
 def evaluate(e: Expectation, drill: Drill, rec: Recording, now_s: float, final: bool = False) -> Verdict:
