@@ -104,7 +104,8 @@ def write_figure(r: DrillResult, out: Path) -> Path:
         if v.type == "error_max" and isinstance(bound, int | float):
             ax.axhline(float(bound), color="r", lw=0.8, ls=":", label=f"bound {bound:g} m")
             break
-    ax.set_yscale("symlog", linthresh=10.0)
+    ax.set_yscale("symlog", linthresh=10.0)  # metres near the slot and hundreds off it, one axis
+    ax.set_ylim(bottom=0.0)
     ax.set_xlabel("time from the drill's start, s")
     ax.set_ylabel("formation error (forwarding port vs slot), m")
     ax.set_title(f"{r.name}: {'PASS' if r.passed else 'FAIL'}" + (f" ({r.error[:80]})" if r.error else ""),
