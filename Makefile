@@ -36,7 +36,7 @@ demo: $(STAMP)
 	$(VENV)/bin/gcs demo --out demo-out
 
 # The drill matrix (issue 13): every drill of gcs/drills/default.toml in a fresh loopback formation;
-# report.json, report.md and one figure per drill in drills-out/ (about 14 min, exit 1 if one failed).
+# report.json, report.md and one figure per drill in drills-out/ (12-15 min; exit 1 if one failed).
 drills: $(STAMP)
 	$(VENV)/bin/gcs drills run --out drills-out
 
