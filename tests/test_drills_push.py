@@ -9,8 +9,8 @@ import pytest
 from protocol import mavlink as mav
 from vehicle_sim.config import build_config
 from vehicle_sim.control_port import control_command
-from vehicle_sim.fleet import Fleet
 from vehicle_sim.endpoint.link import VehicleLink
+from vehicle_sim.fleet import Fleet
 
 
 def _fleet(count: int) -> Fleet:
