@@ -404,13 +404,14 @@ def fly_drill(drill: Drill, out: Path, *, say: Callable[[str], None] = print,
                                 "--forward", f"127.0.0.1:{fwd.getsockname()[1]}",
                                 "--zenoh-listen", endpoint, "--formation-id", FORMATION_ID,
                                 "--event-log", str(out / "events.jsonl"), "--tlog-dir", str(out),
+                                "--credentials", str(out / "credentials"),
                                 "--duration", f"{life_s:g}", *(drill.serve_args or [])], out, _env())
         port = int(serve.wait_for(_LISTEN_RE, _START_TIMEOUT_S).group(1))
         fleet = _Proc("fleet", [sys.executable, "-m", "vehicle_sim.cli", "--count", str(len(drill.sysids)),
                                 "--base-port", "0", "--out", f"127.0.0.1:{port}", "--control-port", "0",
                                 "--duration", f"{life_s + 30.0:g}"], out, _env())
         control_port = int(fleet.wait_for(_CONTROL_RE, _START_TIMEOUT_S).group(1))
-        session = _open_session(endpoint, obs)
+        session = _open_session(endpoint, obs, out / "credentials")
         obs.bus_wall_s = (time.time(), math.inf)
         timings["start_s"] = clock() - t_start
         # settle: every follower within settle_m of its slot for settle_hold_s
@@ -448,7 +449,7 @@ def fly_drill(drill: Drill, out: Path, *, say: Callable[[str], None] = print,
                 entry: dict[str, Any] = {"index": i, "do": a.do, "at_s": a.at_s, "t_s": rel}
                 try:
                     entry["result"] = _act(a, control_port, serve, fleet, fwd, obs, endpoint, pool, futures,
-                                           rel, resume, now)
+                                           rel, resume, now, out / "credentials")
                 except HarnessError as exc:
                     entry["result"] = f"error {exc}"
                     actions_log.append(entry)
@@ -528,18 +529,26 @@ def _reply(tsent: float, label: str, fut: Future[Any]) -> CommandSent:
     return CommandSent(tsent, label, bool(r.ok), r.error)
 
 
-def _open_session(endpoint: str, obs: _Observer) -> Any:
+def _open_session(endpoint: str, obs: _Observer, credentials_dir: Path) -> Any:
+    """A watch-role session on the drill's own ground station (its credentials, written by `gcs serve`
+    into the drill's folder at start, as any tool of the same account would read them)."""
     import zenoh
 
+    from gcs.bus import auth
     from gcs.bus.settings import SessionSettings
     from gcs.bus.zutil import zenoh_config
     from protocol import keys
 
     settings = SessionSettings(mode="client", connect=(endpoint,))
+    entries = settings.entries()
+    try:
+        entries.update(auth.client_entries(auth.load(credentials_dir), "watch"))
+    except auth.AuthError as exc:
+        raise HarnessError(f"the ground station's credentials in {credentials_dir}: {exc}") from None
     deadline = time.monotonic() + _START_TIMEOUT_S
     while True:
         try:
-            session = zenoh.open(zenoh_config(settings.entries()))
+            session = zenoh.open(zenoh_config(entries))
             break
         except zenoh.ZError as exc:
             if time.monotonic() > deadline:
@@ -563,7 +572,7 @@ def _handler(cb: Callable[[bytes], None]) -> Callable[[Any], None]:
 
 def _act(a: Any, control_port: int, serve: _Proc, fleet: _Proc, fwd: socket.socket, obs: _Observer,
          endpoint: str, pool: ThreadPoolExecutor, futures: list[tuple[float, str, Future[Any]]], rel: float,
-         resume: list[tuple[float, _Proc]], now: float) -> str:
+         resume: list[tuple[float, _Proc]], now: float, credentials_dir: Path) -> str:
     """Carry out one action from outside; the control port's or signal's result as text."""
     do = a.do
     if do in ("cut", "restore"):
@@ -608,7 +617,8 @@ def _act(a: Any, control_port: int, serve: _Proc, fleet: _Proc, fwd: socket.sock
             label = "set-topology --edges " + ",".join(f"{x}-{y}" for x, y in a.edges) + \
                 " --pinned " + ",".join(map(str, a.pinned))
         futures.append((rel, label, pool.submit(send_command, cmd, formation_id=FORMATION_ID,
-                                                connect=endpoint, timeout_s=5.0)))
+                                                connect=endpoint, timeout_s=5.0,
+                                                credentials_dir=str(credentials_dir))))
         return f"sent: gcs cmd {label}"
     raise HarnessError(f"unknown action {do!r}")  # pragma: no cover
 
