@@ -50,6 +50,9 @@ OPERATOR_SYSID = 254  # an operator's MAVProxy beside the ground station (which 
 _START_TIMEOUT_S = 30.0
 _STOP_TIMEOUT_S = 10.0
 _FWD_STALE_S = 0.2  # a forwarded position older than this is not used against a slot
+#: a follower's published slot is judged only while the service heard the leader this recently (5
+#: telemetry periods at 50 Hz): an older leader sample is the stale leader plus the offset, not a slot
+_LEADER_HEARD_S = 0.1
 _EVAL_PERIOD_S = 0.25
 _LISTEN_RE = re.compile(r"listening udp [0-9.]+:(\d+)")
 _CONTROL_RE = re.compile(r"^control: udp 127\.0\.0\.1:(\d+)")
@@ -167,6 +170,10 @@ class _Observer:
         #: per vehicle: (arrival, t_s, slot_n, slot_e, |published error|, status) from state/<sysid>
         self.state: dict[int, list[tuple[float, float, float, float, float, str]]] = {
             s: [] for s in drill.sysids}
+        #: the leader's (t_s, link age s, status) from state/<leader>: a follower's published slot is
+        #: the leader's position plus its offset, known only while the service hears the leader (or
+        #: flies the reference: the leader published as lost)
+        self.leader_age: list[tuple[float, float, str]] = []
         self.off_service = math.inf
         self.modes: dict[int, list[tuple[float, str]]] = {s: [] for s in drill.sysids}
         self.events: list[tuple[float, dict[str, Any]]] = []
@@ -203,6 +210,8 @@ class _Observer:
             slot = (float(d["slot_ned_m"][0]), float(d["slot_ned_m"][1]))
             err = math.hypot(float(d["error_m"][0]), float(d["error_m"][1]))
             status = str(d["status"]).lower()
+            age = d.get("link_age_s")
+            age_s = math.inf if age is None else float(age)
         except (ValueError, KeyError, TypeError, IndexError):
             self.bad_payloads += 1
             return
@@ -210,6 +219,8 @@ class _Observer:
             return
         with self.lock:
             self.state[sid].append((t, t_s, slot[0], slot[1], err, status))
+            if sid == self.drill.leader:
+                self.leader_age.append((t_s, age_s, status))
             self.off_service = min(self.off_service, t - t_s)
 
     def on_event(self, payload: bytes) -> None:
@@ -243,9 +254,19 @@ class _Observer:
 
     def errors(self) -> tuple[dict[int, Series], dict[int, Series]]:
         """Per vehicle (times, |forwarding-port position - published slot|) at each published slot's
-        time, and (times, |published error|); caller holds the lock."""
+        time, and (times, |published error|); caller holds the lock.
+
+        A follower's slot published while the service did not hear the leader (its published link age
+        over ``_LEADER_HEARD_S``, the virtual leader not on) is the stale leader sample plus the offset,
+        not a slot: such a sample is NaN (not judged), as a position without a fresh forwarded one is.
+        In a fleet stall every vehicle is silent and the published slots freeze while the frames the
+        fleet sends on resume are dated inside the stall: compared, they read as metres of error
+        that no aircraft had (measured: 8-13 m in the 0.3-0.6 s fleet stalls, all followers alike)."""
         out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         svc: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        la = np.asarray([(t_s, age) for t_s, age, st in self.leader_age if st != "lost"] or
+                        np.empty((0, 2)), dtype=float).reshape(-1, 2)
+        stale_leader = la[la[:, 1] > _LEADER_HEARD_S, 0]  # service times (t_s) the leader was not heard
         for s in self.drill.sysids:
             st = np.asarray(self.state[s], dtype=object).reshape(-1, 6)
             ts = st[:, 1].astype(float) + self.off_service if st.size else np.empty(0)
@@ -264,7 +285,10 @@ class _Observer:
             n = fw[k, 2] + fw[k, 4] * dt
             e = fw[k, 3] + fw[k, 5] * dt
             err = np.hypot(n - st[:, 2].astype(float), e - st[:, 3].astype(float))
-            out[s] = (ts, np.where(np.abs(dt) <= _FWD_STALE_S, err, np.nan))
+            known = np.abs(dt) <= _FWD_STALE_S
+            if s != self.drill.leader and stale_leader.size:
+                known &= ~np.isin(st[:, 1].astype(float), stale_leader)
+            out[s] = (ts, np.where(known, err, np.nan))
         return out, svc
 
     def unsettled(self) -> str:
