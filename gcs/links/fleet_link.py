@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gcs.links.gap_model import GapModelConfig
 from gcs.links.liveness import Liveness
 from gcs.links.vehicle_view import VehicleView
 from protocol.link import (
@@ -116,6 +117,7 @@ class FleetLink:
         tlog_path: Path | None = None,
         link_timeout_s: float = 0.25,
         link_recover_s: float = 0.1,
+        link_adaptive: GapModelConfig | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
     ) -> None:
@@ -124,7 +126,8 @@ class FleetLink:
         self.clock = clock
         self.wall_clock = wall_clock
         self.views: dict[int, VehicleView] = {
-            s: VehicleView(s, Liveness(link_timeout_s, link_recover_s)) for s in self.sysids
+            s: VehicleView(s, Liveness(link_timeout_s, link_recover_s, adaptive=link_adaptive))
+            for s in self.sysids
         }
         self.counters = LinkCounters()
         self._tx = Encoder(make_codec(gcs_sysid, gcs_compid, signing_key=signing_key))

@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from gcs.links.gap_model import GapModelConfig
 from protocol.net import is_loopback_host, parse_host_port
 
 __all__ = [
@@ -61,10 +62,29 @@ class LinkSection(BaseModel):
     signing_key: str | None = Field(None, description="fleet signing key file (32 raw bytes, 64 hex chars "
                                     "or a passphrase, as vehicle-sim)")
     link_timeout_s: float = Field(0.25, gt=0.0, le=60.0,
-                                  description="no valid message for this long: the link is lost, s")
+                                  description="no valid message for this long: the link is lost, s; "
+                                  "with link_adaptive the ceiling of the adaptive limit (raised only for "
+                                  "a link slower than a fifth of it)")
+    link_adaptive: bool = Field(True, description="fit each link's silence limit to its own measured "
+                                "inter-arrival gaps (gcs.links.gap_model), between link_timeout_floor_s "
+                                "and link_timeout_s; off: the fixed link_timeout_s")
+    link_timeout_floor_s: float = Field(0.06, gt=0.0, le=60.0,
+                                        description="the adaptive limit never goes below this, s")
+    link_loss_phi: float = Field(9.0, gt=0.0, le=30.0, description="adaptive limit: -log10 of the accepted "
+                                 "probability that one gap of a live link exceeds it")
+    link_gap_window: int = Field(512, ge=64, le=65536,
+                                 description="adaptive limit: recent inter-arrival gaps it is fitted to")
     link_recover_s: float = Field(0.1, ge=0.0, le=60.0,
                                   description="messages again for this long: the link is up again "
                                   "(hysteresis), s")
+
+    def gap_model(self) -> GapModelConfig | None:
+        """The adaptive liveness model's parameters (None: the fixed link_timeout_s)."""
+        if not self.link_adaptive:
+            return None
+        return GapModelConfig(floor_s=min(self.link_timeout_floor_s, self.link_timeout_s),
+                              ceiling_s=self.link_timeout_s, phi=self.link_loss_phi,
+                              window=self.link_gap_window)
 
     @model_validator(mode="after")
     def _addresses(self) -> LinkSection:

@@ -116,7 +116,8 @@ class LiveService:
             sysids, listen=parse_host_port(lk.listen, allow_port_zero=True), gcs_sysid=lk.gcs_sysid,
             gcs_compid=lk.gcs_compid, signing_key=signing_key,
             forward=parse_host_port(lk.forward) if lk.forward else None, tlog_path=tlog_path,
-            link_timeout_s=lk.link_timeout_s, link_recover_s=lk.link_recover_s, clock=clock,
+            link_timeout_s=lk.link_timeout_s, link_recover_s=lk.link_recover_s,
+            link_adaptive=lk.gap_model(), clock=clock,
             wall_clock=wall_clock,
         )
         self.waiter = MessageWaiter()
