@@ -12,7 +12,11 @@ leader circle's centre, x = north, z = east):
    :mod:`gcs.control.setpoint` and "The live loop" in the README): in ``reference`` mode (default) a
    reference model ``x_r' = A x_r + B u`` per follower is integrated over the tick (exact zero-order
    hold) and its position, velocity and acceleration are sent; in ``estimate`` mode the setpoint is the
-   follower's own estimate ``xhat_i`` with the acceleration of ``u_i``;
+   follower's own estimate ``xhat_i`` with the acceleration of ``u_i``. With ``accel_limits`` the
+   acceleration is clipped to the vehicle's envelope (along/across its setpoint velocity) and the
+   reference model integrates the input that gives the clipped acceleration (the observers keep the
+   law's ``u``): the law is linear and its certificate local, the clamp is what keeps a 50 m push from
+   commanding hundreds of m/s^2;
 4. the Luenberger observers (13) per vehicle on the measured position, fed the commanded input (the
    GCS does not see the vehicle's actuators in model (38)'s terms: a fault at the vehicle shows up in
    the innovation);
@@ -37,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 from gcs.control.checks import DimensionError, check_matrix
 from gcs.control.law import ConsensusLaw, formation_compensation
 from gcs.control.observers import DiscreteDistributedObserver, DiscreteObserver, zoh
-from gcs.control.setpoint import OutputMap
+from gcs.control.setpoint import AccelLimits, OutputMap
 
 F64 = NDArray[np.float64]
 SetpointMode = Literal["reference", "estimate"]
@@ -69,12 +73,14 @@ def circle_through(pos_ne: ArrayLike, vel_ne: ArrayLike, radius_m: float) -> tup
 class TickOutput:
     """One tick's result, leader first (index 0), followers 1..N; model frame."""
 
-    u: F64  # (V, 2) model input: the leader's reference input U v, the followers' law output
+    u: F64  # (V, 2) model input: the leader's reference input U v, the followers' law output (clipped)
     sp_pos: F64  # (V, 2) setpoint position, m
     sp_vel: F64  # (V, 2) setpoint velocity, m/s
     sp_acc: F64  # (V, 2) setpoint acceleration (feedforward), m/s^2
     error: F64  # (V, 2) formation error from the measured positions, m
     slot: F64  # (V, 2) where the formation wants each vehicle (leader: the reference), m
+    #: (V,) True where the acceleration was clipped to the vehicle's limits (None: no limits set)
+    clipped: NDArray[np.bool_] | None = None
 
 
 class FormationController:
@@ -100,6 +106,7 @@ class FormationController:
         do_gain: float = 2.0,
         setpoint_mode: SetpointMode = "reference",
         max_reference_gap: tuple[float, float] | None = (10.0, 10.0),
+        accel_limits: AccelLimits | None = None,
     ) -> None:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
@@ -124,6 +131,8 @@ class FormationController:
         self.max_gap: tuple[float, float] | None = (
             None if max_reference_gap is None else (float(max_reference_gap[0]), float(max_reference_gap[1])))
         self.out = OutputMap.from_plant(plant)
+        #: the vehicles' acceleration envelope (None: the law's u unclipped, as the offline simulator)
+        self.accel_limits = accel_limits
         self.observer = DiscreteObserver.from_plant(plant, L, dt_s)
         self.observer_gain = check_matrix("L", L, (n, np.asarray(plant.C).shape[0]))
         self.Ad, self.Bd = zoh(a, b, dt_s)
@@ -142,6 +151,7 @@ class FormationController:
         self.virtual_leader = False
         self.k = 0
         self._last_u: F64 | None = None
+        self._last_u_cmd: F64 | None = None
 
     # ------------------------------------------------------------------------------ set-up
     def _check_graph(self, H: ArrayLike) -> F64:
@@ -205,13 +215,24 @@ class FormationController:
         sp_pos = out.position(base)
         sp_vel = out.velocity(base)
         sp_acc = out.acceleration(base, u)
+        clipped = None
+        u_cmd = u
+        if self.accel_limits is not None:
+            # the clamp: the feedforward the aircraft can fly. The reference models integrate the input
+            # that gives it (a setpoint's position, velocity and acceleration stay one flyable
+            # trajectory); the observers keep the law's u, the model the law was designed with
+            # (measured on a 50 m push: neighbours dragged 1.3 m, against 27 m with the clamped u fed
+            # to the observers too and 3.9 m unclamped; tests/test_formation_bounds.py)
+            sp_acc, clipped = self.accel_limits.clamp(sp_acc, sp_vel)
+            if clipped.any():
+                u_cmd = out.input_for(base, sp_acc)
         slot = np.empty_like(sp_pos)
         slot[0] = out.position(x_ref0)
         slot[1:] = y[0] + out.position(self.h)
         error = y - slot
         error[1:] = y[1:] - y[0] - out.position(self.h)
         # advance: reference models, observers, exosystem and distributed observer
-        self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
+        self.xref = self.xref @ self.Ad.T + u_cmd @ self.Bd.T
         self.xref[0] = self.X @ (self.EA @ v)
         self.xhat = self._observe(self.xhat, u, y, ok)
         if self.max_gap is not None:
@@ -219,7 +240,8 @@ class FormationController:
         self.vhat, self.v = self.dobs.step(self.vhat, v)
         self.k += 1
         self._last_u = u
-        return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot)
+        self._last_u_cmd = u_cmd
+        return TickOutput(u_cmd, sp_pos, sp_vel, sp_acc, error, slot, clipped)
 
     def coast(self, steps: int) -> None:
         """Advance ``steps`` ticks without a measurement or a new law evaluation (ticks the service
@@ -227,11 +249,11 @@ class FormationController:
         observers, the reference models and the Luenberger predictions move on with the last input held,
         so the leader's reference stays on the wall clock instead of falling ``steps * dt`` behind the
         aircraft (at 31 m/s, 0.6 m per skipped 50 Hz tick, kept for good)."""
-        u = self._last_u
+        u, u_cmd = self._last_u, self._last_u_cmd
         for _ in range(int(steps)):
             v = self.v
-            if u is not None:
-                self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
+            if u is not None and u_cmd is not None:
+                self.xref = self.xref @ self.Ad.T + u_cmd @ self.Bd.T
                 self.xhat = self.xhat @ self.Ad.T + u @ self.Bd.T
             self.vhat, self.v = self.dobs.step(self.vhat, v)
             self.xref[0] = self.X @ self.v

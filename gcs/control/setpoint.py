@@ -29,7 +29,7 @@ from gcs.control.checks import DimensionError
 
 F64 = NDArray[np.float64]
 
-__all__ = ["OutputMap"]
+__all__ = ["AccelLimits", "OutputMap"]
 
 _RELDEG_TOL = 1e-12
 
@@ -102,3 +102,48 @@ class OutputMap:
         """The input that gives acceleration ``acc`` (m/s^2) in state ``x``: the equivalent applied input."""
         rhs = np.asarray(acc, dtype=float) - np.asarray(x, dtype=float) @ self.CA2.T
         return np.asarray(rhs @ self.CAB_inv.T)
+
+
+@dataclass(frozen=True)
+class AccelLimits:
+    """What a fixed-wing at cruise can do with its acceleration, split along and across its velocity
+    (m/s^2). The defaults are the shipped vehicles' (vehicle_sim.dynamics.AirframeParams):
+
+    * ``lateral_mps2 = 9.81``: ``g tan(45 deg)``, a coordinated turn at ArduPlane's default roll limit
+      (ROLL_LIMIT_DEG = 45); the simulated airframe gives ``(P0 + Y_beta) beta / m = 10 m/s^2`` at its
+      +-1 rad sideslip limit. The 200 m leader circle takes 4.93 of it.
+    * ``forward_mps2 = 3.5``: full thrust less cruise drag, ``(45 N - 10 N) / 10 kg``.
+    * ``braking_mps2 = 1.0``: idle, cruise drag only, ``10 N / 10 kg``.
+    """
+
+    lateral_mps2: float = 9.81
+    forward_mps2: float = 3.5
+    braking_mps2: float = 1.0
+
+    def __post_init__(self) -> None:
+        vals = (self.lateral_mps2, self.forward_mps2, self.braking_mps2)
+        if not all(v > 0 and np.isfinite(v) for v in vals):
+            raise ValueError(f"acceleration limits must be > 0 and finite (m/s^2), got {vals}")
+
+    def clamp(self, acc: ArrayLike, vel: ArrayLike) -> tuple[F64, NDArray[np.bool_]]:
+        """``acc`` (V, 2) clipped to the limits in the frame of ``vel`` (V, 2; along = the velocity's
+        direction); a row with no usable velocity (< 0.1 m/s) is clipped to the smallest limit in norm.
+        Returns the clipped accelerations and which rows were clipped."""
+        a = np.asarray(acc, dtype=float)
+        v = np.asarray(vel, dtype=float)
+        speed = np.hypot(v[:, 0], v[:, 1])
+        moving = speed > 0.1
+        t = np.where(moving[:, None], v / np.maximum(speed, 1e-12)[:, None], np.array([1.0, 0.0]))
+        along = a[:, 0] * t[:, 0] + a[:, 1] * t[:, 1]
+        across = -a[:, 0] * t[:, 1] + a[:, 1] * t[:, 0]
+        along_c = np.clip(along, -self.braking_mps2, self.forward_mps2)
+        across_c = np.clip(across, -self.lateral_mps2, self.lateral_mps2)
+        out = np.stack([along_c * t[:, 0] - across_c * t[:, 1],
+                        along_c * t[:, 1] + across_c * t[:, 0]], axis=1)
+        # standing still (never on a fixed-wing in flight): no frame, bound the norm
+        lim = min(self.lateral_mps2, self.forward_mps2, self.braking_mps2)
+        norm = np.hypot(a[:, 0], a[:, 1])
+        still = a * np.minimum(1.0, lim / np.maximum(norm, 1e-12))[:, None]
+        out = np.where(moving[:, None], out, still)
+        clipped = np.any(np.abs(out - a) > 1e-12, axis=1)
+        return out, clipped

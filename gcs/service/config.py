@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from gcs.control.setpoint import AccelLimits
 from gcs.links.gap_model import GapModelConfig
 from protocol.net import is_loopback_host, parse_host_port
 
@@ -145,6 +146,20 @@ class ControlSection(BaseModel):
         "reference", description="what the setpoint carries: the reference model integrated under u "
         "(default), or the follower's estimate with the acceleration of u")
     do_gain: float = Field(2.0, gt=0.0, le=1000.0, description="distributed observer gain c, 1/s")
+    max_lateral_accel_mps2: float = Field(9.81, gt=0.0, le=100.0, description="acceleration feedforward "
+                                          "across the velocity is clipped to this: g tan(45 deg), "
+                                          "ArduPlane's default roll limit, m/s^2")
+    max_forward_accel_mps2: float = Field(3.5, gt=0.0, le=100.0, description="... along the velocity: "
+                                          "(45 N full thrust - 10 N cruise drag) / 10 kg, m/s^2")
+    max_braking_accel_mps2: float = Field(1.0, gt=0.0, le=100.0, description="... against the velocity: "
+                                          "10 N cruise drag at idle / 10 kg, m/s^2")
+    accel_limits: bool = Field(True, description="clip the feedforward to the limits above (off: the "
+                               "law's u unclipped, as the offline simulator)")
+    max_reference_gap: tuple[float, float] | None = Field(
+        (10.0, 10.0), description="anti-windup: each follower's reference model stays within (m, m/s) of "
+        "its estimate; null = unbounded")
+    max_extrapolation_s: float = Field(0.1, ge=0.0, le=1.0, description="a setpoint sent late is moved "
+                                       "along its own motion by at most this, s")
 
     @field_validator("lambda_interval")
     @classmethod
@@ -152,6 +167,20 @@ class ControlSection(BaseModel):
         if not (all(math.isfinite(x) for x in v) and 0.0 < v[0] < v[1]):
             raise ValueError(f"lambda_interval must satisfy 0 < lo < hi (finite), got {list(v)}")
         return v
+
+    @field_validator("max_reference_gap")
+    @classmethod
+    def _gap(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not all(math.isfinite(x) and x > 0 for x in v):
+            raise ValueError(f"max_reference_gap must be two positive finite numbers (m, m/s), got {list(v)}")
+        return v
+
+    def limits(self) -> AccelLimits | None:
+        """The feedforward's envelope (None: unclipped)."""
+        if not self.accel_limits:
+            return None
+        return AccelLimits(self.max_lateral_accel_mps2, self.max_forward_accel_mps2,
+                           self.max_braking_accel_mps2)
 
     @field_validator("h")
     @classmethod

@@ -26,6 +26,7 @@ from gcs.control.design_cache import default_design
 from gcs.control.formation import FormationController, TickOutput, circle_through
 from gcs.control.law import check_formation
 from gcs.control.regulator import leader_reference
+from gcs.control.setpoint import AccelLimits
 from gcs.control.topology import Topology
 from gcs.links.liveness import LinkState
 from gcs.links.vehicle_view import VehicleView
@@ -37,6 +38,7 @@ F64 = NDArray[np.float64]
 __all__ = ["FormationLoop", "Setpoint", "TickSnapshot", "VehicleSnapshot"]
 
 _NAN3 = (math.nan, math.nan, math.nan)
+_SHIPPED_LIMITS = AccelLimits()  # the shipped vehicles' envelope (see AccelLimits)
 
 
 class Setpoint(NamedTuple):
@@ -51,15 +53,20 @@ class Setpoint(NamedTuple):
     acc_ned_mps2: tuple[float, float, float]
     yaw_rad: float
     t_mono_s: float
+    #: the longest a late send moves the reference along its own motion, s (beyond: held there)
+    max_extrapolation_s: float = 0.1
 
     def extrapolated(self, t_mono_s: float) -> Setpoint:
-        """The same reference, moved along its own motion to ``t_mono_s`` (a late tick's setpoint)."""
-        dt = t_mono_s - self.t_mono_s
+        """The same reference, moved along its own motion to ``t_mono_s`` (a late tick's setpoint), by at
+        most ``max_extrapolation_s``: the acceleration is the vehicle-bounded feedforward, so the move
+        is bounded too (``v dt + a dt^2 / 2``; at 9.81 m/s^2 and 0.1 s, 5 cm from the acceleration)."""
+        dt = min(max(t_mono_s - self.t_mono_s, 0.0), self.max_extrapolation_s)
         (pn, pe, pd), (vn, ve, vd), acc = self.pos_ned_m, self.vel_ned_mps, self.acc_ned_mps2
         an, ae, ad = acc
         h = 0.5 * dt * dt
         return Setpoint(self.sysid, (pn + vn * dt + an * h, pe + ve * dt + ae * h, pd + vd * dt + ad * h),
-                        (vn + an * dt, ve + ae * dt, vd + ad * dt), acc, self.yaw_rad, t_mono_s)
+                        (vn + an * dt, ve + ae * dt, vd + ad * dt), acc, self.yaw_rad, t_mono_s,
+                        self.max_extrapolation_s)
 
 
 class VehicleSnapshot(NamedTuple):
@@ -119,6 +126,9 @@ class FormationLoop:
         link_timeout_s: float = 0.25,
         ace_window_s: float = 10.0,
         design: Any | None = None,
+        accel_limits: AccelLimits | None = _SHIPPED_LIMITS,
+        max_reference_gap: tuple[float, float] | None = (10.0, 10.0),
+        max_extrapolation_s: float = 0.1,
     ) -> None:
         self.sysids = [int(s) for s in sysids]
         self.N = len(self.sysids) - 1
@@ -132,6 +142,9 @@ class FormationLoop:
         self.dt = 1.0 / float(rate_hz)
         self.radius_m = float(radius_m)
         self.link_timeout_s = float(link_timeout_s)
+        if not (max_extrapolation_s >= 0.0 and math.isfinite(max_extrapolation_s)):
+            raise ValueError(f"max_extrapolation_s must be >= 0 and finite, got {max_extrapolation_s}")
+        self.max_extrapolation_s = float(max_extrapolation_s)
         plant = model.paper_plant()
         if design is None:
             design, obs = default_design(plant, lambda_interval)
@@ -148,6 +161,7 @@ class FormationLoop:
         self.ctl = FormationController(
             plant, K=design.K, L=obs.L, X=ref.X, U=ref.U, A1=model.exosystem(omega_rad_s), h=h,
             H=topology.H(), dt_s=self.dt, do_gain=do_gain, setpoint_mode=setpoint_mode,  # type: ignore[arg-type]
+            max_reference_gap=max_reference_gap, accel_limits=accel_limits,
         )
         V = self.N + 1
         self.status = {s: Status.ACTIVE for s in self.sysids}
@@ -273,6 +287,7 @@ class FormationLoop:
         active = Status.ACTIVE
         guided = int(PlaneMode.GUIDED)
         atan2 = math.atan2
+        max_extra = self.max_extrapolation_s
         setpoints: list[Setpoint] = []
         snaps: list[VehicleSnapshot] = []
         for i, s in enumerate(self.sysids):
@@ -285,7 +300,7 @@ class FormationLoop:
                 an, ae = sp_acc[i]
                 pn, pe = sp_pos[i]
                 setpoints.append(Setpoint(s, (pn, pe, down), (vn, ve, 0.0), (an, ae, 0.0), atan2(ve, vn),
-                                          t_mono_s))
+                                          t_mono_s, max_extra))
             p = pos_l[i]
             snaps.append(VehicleSnapshot(
                 s, "leader" if i == 0 else "follower", st, up, view.liveness.age_s(t_mono_s), view.mode_name,

@@ -130,6 +130,8 @@ class LiveService:
             omega_rad_s=ctl.omega_rad_s, radius_m=ctl.radius_m, rate_hz=ctl.rate_hz,
             lambda_interval=ctl.lambda_interval, setpoint_mode=ctl.setpoint_mode, do_gain=ctl.do_gain,
             link_timeout_s=lk.link_timeout_s, ace_window_s=cfg.security.ace_window_s,
+            accel_limits=ctl.limits(), max_reference_gap=ctl.max_reference_gap,
+            max_extrapolation_s=ctl.max_extrapolation_s,
         )
         self.stats = TickStats()
         self.recorder = RunRecorder(len(sysids))
