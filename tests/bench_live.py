@@ -17,9 +17,10 @@ JSON (:class:`gcs.service.runner.TickStats`):
   ``inproc_tick_cpu_p99_ms`` (CPU time of the thread: what the tick costs when nothing else wants the
   core): the same tick body in this process on fake, exactly-flying views, sends to a sink socket; on a
   shared, loaded machine the wall-clock p99 of the real service mostly measures the other processes.
-* ``link_loss_detect_s``: from a vehicle's last frame to the ground station's "link lost" (its own clock,
-  ``link_timeout_s`` = 0.25 s), median of 10 timed cuts (``SIM_LINK_CUT_S`` = 0.6 s through the fleet's
-  control port); ``link_loss_detect_max_s`` the worst. Goal: within 0.3 s.
+* ``link_loss_detect_s``: from a vehicle's last frame to the ground station's "link lost" (its own clock;
+  the adaptive limit of :mod:`gcs.links.gap_model`, ceiling ``link_timeout_s`` = 0.25 s), median of 10
+  timed cuts (``SIM_LINK_CUT_S`` = 0.6 s through the fleet's control port); ``link_loss_detect_max_s``
+  the worst. Goal: within 0.15 s on a clean link (issue 13 item 9).
 """
 
 from __future__ import annotations

@@ -5,12 +5,14 @@ sit between the cut and the decision) as subprocesses on loopback. Ten times: cu
 fleet's control port (SIM_LINK_CUT = 1), wait for the decision, restore, wait for the rejoin. The
 figure is read from the service's JSONL event log: the vehicle's last valid frame (``vehicle_lost``'s
 ``last_frame_s``) to the tick that installed the rewired graph (the ``link_lost`` decision's ``t_s``),
-both on the service's clock. Goal: median within 0.25 s (link_timeout_s) plus one tick.
+both on the service's clock. Goal (issue 13): median <= 0.15 s on a clean link, with the adaptive limit
+(gcs.links.gap_model; its value at each cut is reported, ``limit_median_s``) plus up to one tick.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import statistics
 import tempfile
 import time
@@ -20,6 +22,7 @@ from typing import Any
 from tests.live_helpers import Proc, control, start_fleet, start_gcs
 
 CUTS = 10
+SETTLE_S = 15.0
 
 
 def _events(log: Path) -> list[dict[str, Any]]:
@@ -54,13 +57,16 @@ def link_cut_to_topology(cuts: int = CUTS) -> dict[str, Any]:
             procs.append(fleet)
             assert ctl is not None
             gcs.wait_line(r"^gcs: formation started", 30.0)
-            time.sleep(2.0)  # settle
-            latencies = []
+            # settle: the start-up (synthesis, the first ticks, gc.freeze) is out of each link's window of
+            # gaps (512, about 5 s of datagrams) before the first cut
+            time.sleep(SETTLE_S)
+            latencies, limits = [], []
             for i in range(cuts):
                 control(ctl, "cut 5")
                 lost = _wait(lambda n=i: _of(log, "link_lost", 5)[n:], 5.0, "link_lost decision")[0]
                 vl = _of(log, "vehicle_lost", 5)[i]
                 latencies.append(lost["t_s"] - vl["detail"]["last_frame_s"])
+                limits.append(vl["detail"].get("limit_s", math.nan))
                 control(ctl, "restore 5")
                 _wait(lambda n=i: _of(log, "rejoin", 5)[n:], 10.0, "rejoin")
                 time.sleep(0.5)
@@ -68,7 +74,8 @@ def link_cut_to_topology(cuts: int = CUTS) -> dict[str, Any]:
             for p in reversed(procs):
                 p.kill()
     return {"median": round(statistics.median(latencies), 4), "min": round(min(latencies), 4),
-            "max": round(max(latencies), 4), "n": len(latencies), "goal_s": 0.27}
+            "max": round(max(latencies), 4), "n": len(latencies), "goal_s": 0.15,
+            "limit_median_s": round(statistics.median(limits), 4), "limits_s": limits}
 
 
 def run() -> dict[str, Any]:

@@ -275,7 +275,8 @@ class BusBridge:
             self.link_losses.append(LinkLossRecord(sysid, cut, svc.service_time_s(t_mono_s),
                                                    drill=drill_cut is not None))
             self.service_event("vehicle_lost", f"vehicle {sysid}: no valid message for "
-                               f"{lv.timeout_s:.3f} s", sysid=sysid, last_frame_s=last)
+                               f"{lv.timeout_s:.3f} s", sysid=sysid, last_frame_s=last,
+                               limit_s=round(lv.timeout_s, 4))
         else:
             for rec in reversed(self.link_losses):
                 if rec.sysid == sysid and rec.restored_at_s is None:
