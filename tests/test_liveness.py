@@ -197,7 +197,7 @@ def test_the_config_builds_the_model_with_its_ceiling() -> None:
     assert Liveness(0.2, 0.1, adaptive=cfg).timeout_s == 0.2  # the constructor's timeout is the ceiling
 
 
-@pytest.mark.parametrize("kw", [{"floor_s": 0.3}, {"phi": 0.0}, {"min_gaps": 8}, {"tail_count": 40},
+@pytest.mark.parametrize("kw", [{"floor_s": 0.3}, {"phi": 0.0}, {"min_gaps": 8}, {"tail_count": 200},
                                 {"recent": 0}, {"ceiling_s": math.inf}])
 def test_bad_model_parameters_are_refused(kw: dict[str, float]) -> None:
     with pytest.raises(ValueError):

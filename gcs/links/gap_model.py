@@ -46,7 +46,7 @@ class GapModelConfig:
     ceiling_s: float = 0.25
     phi: float = 9.0
     window: int = 512
-    min_gaps: int = 64
+    min_gaps: int = 256
     tail_count: int = 8
     refresh: int = 32
     merge_s: float = 0.001

@@ -73,7 +73,7 @@ class LinkSection(BaseModel):
                                         description="the adaptive limit never goes below this, s")
     link_loss_phi: float = Field(9.0, gt=0.0, le=30.0, description="adaptive limit: -log10 of the accepted "
                                  "probability that one gap of a live link exceeds it")
-    link_gap_window: int = Field(512, ge=64, le=65536,
+    link_gap_window: int = Field(512, ge=256, le=65536,
                                  description="adaptive limit: recent inter-arrival gaps it is fitted to")
     link_recover_s: float = Field(0.1, ge=0.0, le=60.0,
                                   description="messages again for this long: the link is up again "
