@@ -6,7 +6,11 @@ probability 0.2 and delays the rest by U(0, 20 ms) (so they also arrive reordere
 direction passes untouched (what is judged is the GCS's view of the vehicles' links). Every link stays
 up for the whole run, so every ``vehicle_lost`` in the service's event log is a false loss. A loss that
 comes with three or more other vehicles' losses within 0.1 s is counted apart as ``common_mode`` (a stall
-of one of the processes on a loaded machine: issue 13 item 2's case, not a link's statistics).
+of one of the processes on a loaded machine: issue 13 item 2's case, not a link's statistics), and so is
+every loss in the first ``STARTUP_S`` (15 s) of the formation, ``startup``: the service's own start-up
+(the first ticks, gc.freeze, the schema arming) stalls it for 0.3-0.5 s on a loaded machine, which
+every link then shows at once (measured the same with the fixed 0.25 s timeout). ``per_link_hour``
+counts the rest over the link-hours after the start-up.
 
 Takes ``BENCH_LINK_LOSS_S`` seconds of formation flight (default 600: about 11 minutes with start-up).
 """
@@ -28,6 +32,7 @@ from typing import Any
 from tests.live_helpers import Proc, start_fleet, start_gcs
 
 LOSS, JITTER_S = 0.2, 0.02
+STARTUP_S = 15.0
 Addr = tuple[str, int]
 
 
@@ -92,11 +97,12 @@ def _events(log: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
 
 
-def false_link_loss(seconds: float) -> dict[str, Any]:
+def false_link_loss(seconds: float, adaptive: bool = True) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="bench-link-loss-") as tmp:
         log = Path(tmp) / "events.jsonl"
         cfg = Path(tmp) / "serve.toml"
-        cfg.write_text(f"[bus]\nenabled = false\n[security]\nevent_log = '{log}'\n")
+        cfg.write_text(f"[bus]\nenabled = false\n[security]\nevent_log = '{log}'\n"
+                       f"[link]\nlink_adaptive = {'true' if adaptive else 'false'}\n")
         procs: list[Proc] = []
         proxy: LossyProxy | None = None
         try:
@@ -118,16 +124,23 @@ def false_link_loss(seconds: float) -> dict[str, Any]:
                 p.kill()
         lost = [e for e in _events(log) if e["kind"] == "vehicle_lost"]
     times = [float((e.get("detail") or {}).get("last_frame_s") or e["t_s"]) for e in lost]
-    common = sum(1 for t in times if sum(1 for u in times if abs(u - t) <= 0.1) >= 4)
-    link_hours = 5 * flown / 3600.0
-    return {"per_link_hour": round((len(lost) - common) / link_hours, 3), "losses": len(lost) - common,
-            "common_mode": common, "link_hours": round(link_hours, 3), "minutes": round(flown / 60.0, 2),
+    each = [(e.get("sysid"), round(t, 3), (e.get("detail") or {}).get("limit_s"))
+            for e, t in zip(lost, times, strict=True)]
+    startup = sum(1 for t in times if t < STARTUP_S)
+    steady = [t for t in times if t >= STARTUP_S]
+    common = sum(1 for t in steady if sum(1 for u in steady if abs(u - t) <= 0.1) >= 4)
+    link_hours = 5 * (flown - STARTUP_S) / 3600.0
+    losses = len(steady) - common
+    return {"per_link_hour": round(losses / link_hours, 3), "losses": losses, "common_mode": common,
+            "startup": startup, "link_hours": round(link_hours, 3), "minutes": round(flown / 60.0, 2),
             "loss_measured": round(dropped / max(1, dropped + sent), 4), "jitter_s": [0.0, JITTER_S],
-            "goal": 0}
+            "goal": 0, "adaptive": adaptive, "each": each}
 
 
 def run() -> dict[str, Any]:
-    return {"false_link_loss_per_hour": false_link_loss(float(os.environ.get("BENCH_LINK_LOSS_S", "600")))}
+    seconds = float(os.environ.get("BENCH_LINK_LOSS_S", "600"))
+    adaptive = os.environ.get("BENCH_LINK_ADAPTIVE", "1") != "0"
+    return {"false_link_loss_per_hour": false_link_loss(seconds, adaptive)}
 
 
 if __name__ == "__main__":

@@ -104,11 +104,13 @@ def test_a_clean_50_hz_link_is_judged_in_under_a_tenth_of_a_second() -> None:
     assert lv.lost_at_s is not None and lv.lost_at_s - last <= 0.10
 
 
-def test_the_limit_follows_the_loss_rate_up_to_the_ceiling() -> None:
+def test_the_limit_follows_the_loss_rate_past_the_old_timeout_only_when_demanded() -> None:
+    """Clean, 5 % and 20 % loss: the limit rises with the loss; only the 20 % link's own statistics
+    demand more than the old fixed 0.25 s (its fit), and nothing exceeds the hard ceiling."""
     clean = _live(0.0, 0.002)[0].timeout_s
     some = _live(0.05, 0.01)[0].timeout_s
     heavy = _live(0.2, 0.02)[0].timeout_s
-    assert clean < some < heavy == pytest.approx(0.25)
+    assert clean < some < 0.25 < heavy <= ADAPTIVE.max_s
 
 
 @settings(max_examples=8, deadline=None, derandomize=True)
@@ -192,13 +194,14 @@ def test_the_fixed_timeout_is_kept_without_a_model() -> None:
 
 def test_the_config_builds_the_model_with_its_ceiling() -> None:
     cfg = LinkSection.model_validate({}).gap_model()
-    assert cfg is not None and (cfg.floor_s, cfg.ceiling_s, cfg.phi) == (0.06, 0.25, 9.0)
+    assert cfg is not None and (cfg.floor_s, cfg.ceiling_s, cfg.max_s, cfg.phi) == (0.06, 0.25, 0.5, 9.0)
     assert LinkSection.model_validate({"link_adaptive": False}).gap_model() is None
     assert Liveness(0.2, 0.1, adaptive=cfg).timeout_s == 0.2  # the constructor's timeout is the ceiling
 
 
 @pytest.mark.parametrize("kw", [{"floor_s": 0.3}, {"phi": 0.0}, {"min_gaps": 8}, {"tail_count": 200},
-                                {"recent": 0}, {"ceiling_s": math.inf}])
+                                {"recent": 0}, {"max_s": math.inf},
+                                {"ceiling_s": 0.6}])
 def test_bad_model_parameters_are_refused(kw: dict[str, float]) -> None:
     with pytest.raises(ValueError):
         GapModelConfig(**kw)  # type: ignore[arg-type]

@@ -14,11 +14,13 @@ link's own recent gaps and returns the silence whose probability on a live link 
   stretches a gap past ``1.5 T`` counts as a continuation: it raises ``q``, on the safe side;
 * the anchor: the window's empirical quantile ``t_m`` with ``m = tail_count`` gaps above it (jitter and
   the first few periods of the tail are measured, not modelled), ``P(G > t_m) = m / n``;
-* the timeout: ``t_m + T * ln(10**-phi / (m / n)) / ln(q)``, clamped to ``[floor_s, ceiling]``, where
-  the ceiling is ``ceiling_s`` unless the link is too slow to be judged within it: then
-  ``slow_link_periods * T`` (a 5 Hz link is not lost after one missing datagram).
+* the timeout: ``t_m + T * ln(10**-phi / (m / n)) / ln(q)``, clamped to ``[floor_s, max_s]``
+  (``max_s`` rises to ``slow_link_periods * T`` for a link too slow to be judged within it: a 5 Hz link
+  is not lost after one missing datagram). The fit is above ``ceiling_s`` (0.25 s, the old fixed
+  timeout) only when the link's own statistics demand it: at 20 % loss with 0-20 ms jitter it asks
+  about 0.3 s for phi = 9, on a clean 50 Hz link 0.09 s.
 
-Until ``min_gaps`` gaps were seen the timeout is the ceiling (today's fixed rule; for a slow link,
+Until ``min_gaps`` gaps were seen the timeout is ``ceiling_s`` (today's fixed rule; for a slow link,
 from the fourth gap on, ``slow_link_periods`` median gaps). Gaps shorter than
 ``merge_s`` are frames of one datagram (or a backlog read in one go) and are not gaps. Only arrival
 times enter the model: the caller records a gap per arrival, never per tick, so a late tick cannot
@@ -40,10 +42,11 @@ __all__ = ["GapModel", "GapModelConfig"]
 class GapModelConfig:
     """Parameters of :class:`GapModel` (times in s). ``phi``: minus log10 of the accepted probability that
     one gap of a live link exceeds the timeout (9: at 50 Hz, 1.8e-4 false losses per link-hour if the
-    model held exactly)."""
+    model held exactly). ``ceiling_s``: the limit before the fit; ``max_s``: the hard ceiling."""
 
     floor_s: float = 0.06
     ceiling_s: float = 0.25
+    max_s: float = 0.5
     phi: float = 9.0
     window: int = 512
     min_gaps: int = 256
@@ -54,8 +57,9 @@ class GapModelConfig:
     slow_link_periods: float = 5.0
 
     def __post_init__(self) -> None:
-        if not (0.0 < self.floor_s <= self.ceiling_s and math.isfinite(self.ceiling_s)):
-            raise ValueError(f"need 0 < floor_s <= ceiling_s (finite), got {self.floor_s}, {self.ceiling_s}")
+        if not (0.0 < self.floor_s <= self.ceiling_s <= self.max_s and math.isfinite(self.max_s)):
+            raise ValueError(f"need 0 < floor_s <= ceiling_s <= max_s (finite), got {self.floor_s}, "
+                             f"{self.ceiling_s}, {self.max_s}")
         if not (0.0 < self.phi <= 30.0):
             raise ValueError(f"phi must lie in (0, 30], got {self.phi}")
         if not (16 <= self.min_gaps <= self.window):
@@ -91,7 +95,7 @@ class GapModel:
         self._n = 0
         self._since = 0
         self.fit: GapFit | None = None
-        #: the current silence limit, s (the ceiling until min_gaps gaps were seen)
+        #: the current silence limit, s (ceiling_s until min_gaps gaps were seen)
         self.timeout_s = self.cfg.ceiling_s
 
     def add(self, gap_s: float) -> None:
@@ -105,7 +109,7 @@ class GapModel:
             self._n += 1
         self._since += 1
         fit = self.fit
-        if self._n < cfg.min_gaps:  # warm-up: the ceiling, raised for a link too slow for it
+        if self._n < cfg.min_gaps:  # warm-up: ceiling_s, raised for a link too slow for it
             if self._n >= 4:
                 period = float(np.median(self._buf[: self._n]))
                 self.timeout_s = max(cfg.ceiling_s, cfg.slow_link_periods * period)
@@ -151,5 +155,5 @@ def fit_gaps(gaps: np.ndarray, cfg: GapModelConfig, recent: np.ndarray | None = 
     anchor = float(np.partition(g, n - 1 - m)[n - 1 - m])
     log_eps = -cfg.phi * math.log(10.0) - math.log(m / n)  # ln(eps / P(G > anchor)) < 0
     timeout = anchor + period * max(0.0, log_eps / math.log(q))
-    ceiling = max(cfg.ceiling_s, cfg.slow_link_periods * period)
-    return GapFit(period, q, anchor, min(ceiling, max(cfg.floor_s, timeout)), n)
+    hard = max(cfg.max_s, cfg.slow_link_periods * period)
+    return GapFit(period, q, anchor, min(hard, max(cfg.floor_s, timeout)), n)

@@ -6,9 +6,10 @@ other second does not flap up/lost at the message rate. Before the first message
 ``NEVER`` (not heard yet: neither up nor lost).
 
 ``timeout_s`` is fixed unless an ``adaptive`` :class:`gcs.links.gap_model.GapModelConfig` is given:
-then the constructor's ``timeout_s`` is the ceiling and the limit follows the link's own measured
-inter-arrival gaps (:class:`gcs.links.gap_model.GapModel`: a geometric tail fitted to a window of
-recent gaps, between a floor and the ceiling). Only the gaps between arrivals of a live link feed the
+then the constructor's ``timeout_s`` is the model's ``ceiling_s`` (the limit until the fit exists, and
+never exceeded unless the link's statistics demand more, up to ``max_s``) and the limit follows the
+link's own measured inter-arrival gaps (:class:`gcs.links.gap_model.GapModel`: a geometric tail fitted
+to a window of recent gaps). Only the gaps between arrivals of a live link feed the
 model (a gap at or past the limit is an outage, not a sample), and the loss is judged on the last
 arrival's time, never on when ``update`` looked: a late ``update`` dates the loss at ``last_s +
 timeout_s`` and a message that arrived before it keeps the link up.
@@ -48,11 +49,12 @@ class Liveness:
             raise ValueError(f"recover_s must be >= 0, got {recover_s}")
         self._fixed_s = float(timeout_s)
         self.recover_s = float(recover_s)
-        #: the adaptive model (None: the fixed timeout_s); its ceiling is timeout_s
+        #: the adaptive model (None: the fixed timeout_s); its ceiling_s is timeout_s
         self.model: GapModel | None = None
         if adaptive is not None:
-            self.model = GapModel(dataclasses.replace(adaptive, ceiling_s=float(timeout_s),
-                                                      floor_s=min(adaptive.floor_s, float(timeout_s))))
+            to = float(timeout_s)
+            self.model = GapModel(dataclasses.replace(
+                adaptive, ceiling_s=to, floor_s=min(adaptive.floor_s, to), max_s=max(adaptive.max_s, to)))
         self.state = LinkState.NEVER
         self.last_s: float | None = None
         self.lost_at_s: float | None = None

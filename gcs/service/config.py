@@ -64,11 +64,14 @@ class LinkSection(BaseModel):
                                     "or a passphrase, as vehicle-sim)")
     link_timeout_s: float = Field(0.25, gt=0.0, le=60.0,
                                   description="no valid message for this long: the link is lost, s; "
-                                  "with link_adaptive the ceiling of the adaptive limit (raised only for "
-                                  "a link slower than a fifth of it)")
+                                  "with link_adaptive the limit until each link's fit exists, and the most "
+                                  "it is unless the link's own statistics demand more (up to "
+                                  "link_timeout_max_s)")
+    link_timeout_max_s: float = Field(0.5, gt=0.0, le=60.0, description="the adaptive limit's hard ceiling, "
+                                      "s (raised to 5 periods for a link too slow for it)")
     link_adaptive: bool = Field(True, description="fit each link's silence limit to its own measured "
                                 "inter-arrival gaps (gcs.links.gap_model), between link_timeout_floor_s "
-                                "and link_timeout_s; off: the fixed link_timeout_s")
+                                "and link_timeout_max_s; off: the fixed link_timeout_s")
     link_timeout_floor_s: float = Field(0.06, gt=0.0, le=60.0,
                                         description="the adaptive limit never goes below this, s")
     link_loss_phi: float = Field(9.0, gt=0.0, le=30.0, description="adaptive limit: -log10 of the accepted "
@@ -84,7 +87,8 @@ class LinkSection(BaseModel):
         if not self.link_adaptive:
             return None
         return GapModelConfig(floor_s=min(self.link_timeout_floor_s, self.link_timeout_s),
-                              ceiling_s=self.link_timeout_s, phi=self.link_loss_phi,
+                              ceiling_s=self.link_timeout_s,
+                              max_s=max(self.link_timeout_max_s, self.link_timeout_s), phi=self.link_loss_phi,
                               window=self.link_gap_window)
 
     @model_validator(mode="after")
