@@ -5,7 +5,7 @@ off) through a loopback UDP proxy in this process that drops each vehicle-to-GCS
 probability 0.2 and delays the rest by U(0, 20 ms) (so they also arrive reordered); the GCS-to-vehicle
 direction passes untouched (what is judged is the GCS's view of the vehicles' links). Every link stays
 up for the whole run, so every ``vehicle_lost`` in the service's event log is a false loss. A loss that
-comes with three or more other vehicles' losses within 0.1 s is counted apart as ``common_mode`` (a stall
+comes with three or more other vehicles' losses within 1 s is counted apart as ``common_mode`` (a stall
 of one of the processes on a loaded machine: issue 13 item 2's case, not a link's statistics), and so is
 every loss in the first ``STARTUP_S`` (15 s) of the formation, ``startup``: the service's own start-up
 (the first ticks, gc.freeze, the schema arming) stalls it for 0.3-0.5 s on a loaded machine, which
@@ -33,6 +33,9 @@ from tests.live_helpers import Proc, start_fleet, start_gcs
 
 LOSS, JITTER_S = 0.2, 0.02
 STARTUP_S = 15.0
+#: four or more vehicles lost within this of each other (by last frame) are one common-mode event: a
+#: starved fleet process was measured silencing its five vehicles one after the other over 0.42 s
+COMMON_WINDOW_S = 1.0
 Addr = tuple[str, int]
 
 
@@ -128,7 +131,7 @@ def false_link_loss(seconds: float, adaptive: bool = True) -> dict[str, Any]:
             for e, t in zip(lost, times, strict=True)]
     startup = sum(1 for t in times if t < STARTUP_S)
     steady = [t for t in times if t >= STARTUP_S]
-    common = sum(1 for t in steady if sum(1 for u in steady if abs(u - t) <= 0.1) >= 4)
+    common = sum(1 for t in steady if sum(1 for u in steady if abs(u - t) <= COMMON_WINDOW_S) >= 4)
     link_hours = 5 * (flown - STARTUP_S) / 3600.0
     losses = len(steady) - common
     return {"per_link_hour": round(losses / link_hours, 3), "losses": losses, "common_mode": common,
