@@ -7,7 +7,9 @@ that tail far too low at 20 % loss, an exponential fit with the gaps' mean (Cass
 a clean link (0.37 s for 1e-9 at 50 Hz). :class:`GapModel` fits the geometric tail to a window of the
 link's own recent gaps and returns the silence whose probability on a live link is ``10**-phi``:
 
-* ``T``: the median gap (with 20 % loss, 80 % of the gaps are one period);
+* ``T``: the gaps' 75th percentile (with 20 % loss, 80 % of the gaps are one period; and a vehicle
+  whose streams go out in two datagrams a step at some phase apart has a short and a long sub-gap:
+  their median would be the short one and count every long one as a lost period);
 * ``q``: the per-period probability that the silence goes on, the geometric MLE over the window with
   each gap counted as ``K = max(1, round(g / T))`` periods (``q = sum(K - 1) / sum(K)``), raised by two
   standard errors and a pseudo-count (a clean window still has an uncertain tail). Jitter that
@@ -111,7 +113,7 @@ class GapModel:
         fit = self.fit
         if self._n < cfg.min_gaps:  # warm-up: ceiling_s, raised for a link too slow for it
             if self._n >= 4:
-                period = float(np.median(self._buf[: self._n]))
+                period = float(np.quantile(self._buf[: self._n], 0.75))
                 self.timeout_s = max(cfg.ceiling_s, cfg.slow_link_periods * period)
             return
         # refit every `refresh` gaps, and at once on a gap past the tail's anchor (the link got worse)
@@ -147,7 +149,7 @@ def fit_gaps(gaps: np.ndarray, cfg: GapModelConfig, recent: np.ndarray | None = 
     the whole window's and the ``recent`` gaps' estimate (fast to rise when the link degrades)."""
     g = np.asarray(gaps, dtype=float)
     n = int(g.size)
-    period = float(np.median(g))
+    period = float(np.quantile(g, 0.75))
     q = _continuation(g, period, upper=True)
     if recent is not None and recent.size:
         q = max(q, _continuation(np.asarray(recent, dtype=float), period, upper=False))
