@@ -126,7 +126,7 @@ def test_no_false_loss_in_ten_minutes_of_five_links(loss: float, jitter_s: float
 def test_a_link_that_turns_lossy_is_caught_up_with_within_a_second() -> None:
     """A clean link (0.09 s limit) that suddenly drops 20 % with 20 ms jitter: the recent gaps raise the
     limit (0.09 s to over 0.15 s) within a second, and from then on no run of losses outlasts it (20 steps).
-    (The first second is exposed: measured 0.007 false losses per such step over 300 steps.)"""
+    (The first second is exposed: measured 0.003 false losses per such step over 300 steps.)"""
     for seed in range(20):
         rng = np.random.default_rng(seed)
         lv = Liveness(0.25, 0.1, adaptive=ADAPTIVE)

@@ -7,9 +7,9 @@ that tail far too low at 20 % loss, an exponential fit with the gaps' mean (Cass
 a clean link (0.37 s for 1e-9 at 50 Hz). :class:`GapModel` fits the geometric tail to a window of the
 link's own recent gaps and returns the silence whose probability on a live link is ``10**-phi``:
 
-* ``T``: the gaps' 75th percentile (with 20 % loss, 80 % of the gaps are one period; and a vehicle
-  whose streams go out in two datagrams a step at some phase apart has a short and a long sub-gap:
-  their median would be the short one and count every long one as a lost period);
+* ``T``: the gaps' 75th percentile (with 20 % loss, 80 % of the gaps are one period; the live link
+  brings a vehicle's 50 Hz streams as about 100 unevenly spaced datagrams a second, and a median on
+  the short sub-gap would count every long one as a lost period);
 * ``q``: the per-period probability that the silence goes on, the geometric MLE over the window with
   each gap counted as ``K = max(1, round(g / T))`` periods (``q = sum(K - 1) / sum(K)``), raised by two
   standard errors and a pseudo-count (a clean window still has an uncertain tail). Jitter that
