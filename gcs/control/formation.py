@@ -221,7 +221,7 @@ class FormationController:
             # the clamp: the feedforward the aircraft can fly. The reference models integrate the input
             # that gives it (a setpoint's position, velocity and acceleration stay one flyable
             # trajectory); the observers keep the law's u, the model the law was designed with
-            # (measured on a 50 m push: neighbours dragged 1.3 m, against 27 m with the clamped u fed
+            # (measured on a 50 m push: neighbours dragged 1.3 m, against 45 m with the clamped u fed
             # to the observers too and 3.9 m unclamped; tests/test_formation_bounds.py)
             sp_acc, clipped = self.accel_limits.clamp(sp_acc, sp_vel)
             if clipped.any():

@@ -12,8 +12,9 @@ link's own recent gaps and returns the silence whose probability on a live link 
   the short sub-gap would count every long one as a lost period);
 * ``q``: the per-period probability that the silence goes on, the geometric MLE over the window with
   each gap counted as ``K = max(1, round(g / T))`` periods (``q = sum(K - 1) / sum(K)``), raised by two
-  standard errors and a pseudo-count (a clean window still has an uncertain tail). Jitter that
-  stretches a gap past ``1.5 T`` counts as a continuation: it raises ``q``, on the safe side;
+  standard errors and a pseudo-count (a clean window still has an uncertain tail), or the last
+  ``recent`` gaps' estimate when that is larger (a link that turns lossy shows it there first). Jitter
+  that stretches a gap past ``1.5 T`` counts as a continuation: it raises ``q``, on the safe side;
 * the anchor: the window's empirical quantile ``t_m`` with ``m = tail_count`` gaps above it (jitter and
   the first few periods of the tail are measured, not modelled), ``P(G > t_m) = m / n``;
 * the timeout: ``t_m + T * ln(10**-phi / (m / n)) / ln(q)``, clamped to ``[floor_s, max_s]``
@@ -23,8 +24,8 @@ link's own recent gaps and returns the silence whose probability on a live link 
   about 0.3 s for phi = 9, on a clean 50 Hz link 0.09 s.
 
 Until ``min_gaps`` gaps were seen the timeout is ``ceiling_s`` (today's fixed rule; for a slow link,
-from the fourth gap on, ``slow_link_periods`` median gaps). Gaps shorter than
-``merge_s`` are frames of one datagram (or a backlog read in one go) and are not gaps. Only arrival
+from the fourth gap on, ``slow_link_periods`` periods). Gaps shorter than ``merge_s`` are frames of
+one datagram (or a backlog read in one go) and are not gaps. Only arrival
 times enter the model: the caller records a gap per arrival, never per tick, so a late tick cannot
 stretch a gap. The fit runs every ``refresh`` gaps and at once after a gap past the anchor (a link
 that got worse shows it in its tail first), a few microseconds per arrival amortised.
