@@ -13,10 +13,9 @@ leader circle's centre, x = north, z = east):
    reference model ``x_r' = A x_r + B u`` per follower is integrated over the tick (exact zero-order
    hold) and its position, velocity and acceleration are sent; in ``estimate`` mode the setpoint is the
    follower's own estimate ``xhat_i`` with the acceleration of ``u_i``. With ``accel_limits`` the
-   acceleration is clipped to the vehicle's envelope (along/across its setpoint velocity) and the
-   reference model integrates the input that gives the clipped acceleration (the observers keep the
-   law's ``u``): the law is linear and its certificate local, the clamp is what keeps a 50 m push from
-   commanding hundreds of m/s^2;
+   acceleration sent is clipped to the vehicle's envelope (along/across its setpoint velocity); the
+   reference models and observers keep the law's ``u``: the law is linear and its certificate local,
+   the clamp is what keeps a 50 m push from commanding hundreds of m/s^2;
 4. the Luenberger observers (13) per vehicle on the measured position, fed the commanded input (the
    GCS does not see the vehicle's actuators in model (38)'s terms: a fault at the vehicle shows up in
    the innovation);
@@ -73,7 +72,7 @@ def circle_through(pos_ne: ArrayLike, vel_ne: ArrayLike, radius_m: float) -> tup
 class TickOutput:
     """One tick's result, leader first (index 0), followers 1..N; model frame."""
 
-    u: F64  # (V, 2) model input: the leader's reference input U v, the followers' law output (clipped)
+    u: F64  # (V, 2) model input: the leader's reference input U v, the followers' law output
     sp_pos: F64  # (V, 2) setpoint position, m
     sp_vel: F64  # (V, 2) setpoint velocity, m/s
     sp_acc: F64  # (V, 2) setpoint acceleration (feedforward), m/s^2
@@ -151,7 +150,6 @@ class FormationController:
         self.virtual_leader = False
         self.k = 0
         self._last_u: F64 | None = None
-        self._last_u_cmd: F64 | None = None
 
     # ------------------------------------------------------------------------------ set-up
     def _check_graph(self, H: ArrayLike) -> F64:
@@ -216,23 +214,21 @@ class FormationController:
         sp_vel = out.velocity(base)
         sp_acc = out.acceleration(base, u)
         clipped = None
-        u_cmd = u
         if self.accel_limits is not None:
-            # the clamp: the feedforward the aircraft can fly. The reference models integrate the input
-            # that gives it (a setpoint's position, velocity and acceleration stay one flyable
-            # trajectory); the observers keep the law's u, the model the law was designed with
-            # (measured on a 50 m push: neighbours dragged 1.3 m, against 45 m with the clamped u fed
-            # to the observers too and 3.9 m unclamped; tests/test_formation_bounds.py)
+            # the clamp: the feedforward sent is what the aircraft can fly. The reference models and the
+            # observers keep the law's u (the reference is held near the estimate by max_reference_gap).
+            # Integrating the clipped input in the reference models instead dragged a pushed follower's
+            # neighbours less with a stand-in tracker (1.3 m against 5 m), but with the fleet's vehicle
+            # model a follower rejoining from far behind then took more than 30 s to settle (make demo
+            # isolated it), so the clamp stays on the feedforward alone
             sp_acc, clipped = self.accel_limits.clamp(sp_acc, sp_vel)
-            if clipped.any():
-                u_cmd = out.input_for(base, sp_acc)
         slot = np.empty_like(sp_pos)
         slot[0] = out.position(x_ref0)
         slot[1:] = y[0] + out.position(self.h)
         error = y - slot
         error[1:] = y[1:] - y[0] - out.position(self.h)
         # advance: reference models, observers, exosystem and distributed observer
-        self.xref = self.xref @ self.Ad.T + u_cmd @ self.Bd.T
+        self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
         self.xref[0] = self.X @ (self.EA @ v)
         self.xhat = self._observe(self.xhat, u, y, ok)
         if self.max_gap is not None:
@@ -240,8 +236,7 @@ class FormationController:
         self.vhat, self.v = self.dobs.step(self.vhat, v)
         self.k += 1
         self._last_u = u
-        self._last_u_cmd = u_cmd
-        return TickOutput(u_cmd, sp_pos, sp_vel, sp_acc, error, slot, clipped)
+        return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot, clipped)
 
     def coast(self, steps: int) -> None:
         """Advance ``steps`` ticks without a measurement or a new law evaluation (ticks the service
@@ -249,11 +244,11 @@ class FormationController:
         observers, the reference models and the Luenberger predictions move on with the last input held,
         so the leader's reference stays on the wall clock instead of falling ``steps * dt`` behind the
         aircraft (at 31 m/s, 0.6 m per skipped 50 Hz tick, kept for good)."""
-        u, u_cmd = self._last_u, self._last_u_cmd
+        u = self._last_u
         for _ in range(int(steps)):
             v = self.v
-            if u is not None and u_cmd is not None:
-                self.xref = self.xref @ self.Ad.T + u_cmd @ self.Bd.T
+            if u is not None:
+                self.xref = self.xref @ self.Ad.T + u @ self.Bd.T
                 self.xhat = self.xhat @ self.Ad.T + u @ self.Bd.T
             self.vhat, self.v = self.dobs.step(self.vhat, v)
             self.xref[0] = self.X @ self.v
