@@ -12,7 +12,10 @@ leader circle's centre, x = north, z = east):
    :mod:`gcs.control.setpoint` and "The live loop" in the README): in ``reference`` mode (default) a
    reference model ``x_r' = A x_r + B u`` per follower is integrated over the tick (exact zero-order
    hold) and its position, velocity and acceleration are sent; in ``estimate`` mode the setpoint is the
-   follower's own estimate ``xhat_i`` with the acceleration of ``u_i``;
+   follower's own estimate ``xhat_i`` with the acceleration of ``u_i``. With ``accel_limits`` the
+   acceleration sent is clipped to the vehicle's envelope (along/across its setpoint velocity); the
+   reference models and observers keep the law's ``u``: the law is linear and its certificate local,
+   the clamp is what keeps a 50 m push from commanding hundreds of m/s^2;
 4. the Luenberger observers (13) per vehicle on the measured position, fed the commanded input (the
    GCS does not see the vehicle's actuators in model (38)'s terms: a fault at the vehicle shows up in
    the innovation);
@@ -37,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from gcs.control.checks import DimensionError, check_matrix
 from gcs.control.law import ConsensusLaw, formation_compensation
 from gcs.control.observers import DiscreteDistributedObserver, DiscreteObserver, zoh
-from gcs.control.setpoint import OutputMap
+from gcs.control.setpoint import AccelLimits, OutputMap
 
 F64 = NDArray[np.float64]
 SetpointMode = Literal["reference", "estimate"]
@@ -75,6 +78,8 @@ class TickOutput:
     sp_acc: F64  # (V, 2) setpoint acceleration (feedforward), m/s^2
     error: F64  # (V, 2) formation error from the measured positions, m
     slot: F64  # (V, 2) where the formation wants each vehicle (leader: the reference), m
+    #: (V,) True where the acceleration was clipped to the vehicle's limits (None: no limits set)
+    clipped: NDArray[np.bool_] | None = None
 
 
 class FormationController:
@@ -100,6 +105,7 @@ class FormationController:
         do_gain: float = 2.0,
         setpoint_mode: SetpointMode = "reference",
         max_reference_gap: tuple[float, float] | None = (10.0, 10.0),
+        accel_limits: AccelLimits | None = None,
     ) -> None:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
@@ -124,6 +130,8 @@ class FormationController:
         self.max_gap: tuple[float, float] | None = (
             None if max_reference_gap is None else (float(max_reference_gap[0]), float(max_reference_gap[1])))
         self.out = OutputMap.from_plant(plant)
+        #: the vehicles' acceleration envelope (None: the law's u unclipped, as the offline simulator)
+        self.accel_limits = accel_limits
         self.observer = DiscreteObserver.from_plant(plant, L, dt_s)
         self.observer_gain = check_matrix("L", L, (n, np.asarray(plant.C).shape[0]))
         self.Ad, self.Bd = zoh(a, b, dt_s)
@@ -243,6 +251,15 @@ class FormationController:
         sp_pos = out.position(base)
         sp_vel = out.velocity(base)
         sp_acc = out.acceleration(base, u)
+        clipped = None
+        if self.accel_limits is not None:
+            # the clamp: the feedforward sent is what the aircraft can fly. The reference models and the
+            # observers keep the law's u (the reference is held near the estimate by max_reference_gap).
+            # Integrating the clipped input in the reference models instead dragged a pushed follower's
+            # neighbours less with a stand-in tracker (1.3 m against 5 m), but with the fleet's vehicle
+            # model a follower rejoining from far behind then took more than 30 s to settle (make demo
+            # isolated it), so the clamp stays on the feedforward alone
+            sp_acc, clipped = self.accel_limits.clamp(sp_acc, sp_vel)
         slot = np.empty_like(sp_pos)
         slot[0] = out.position(x_ref0)
         if self.virtual_leader or ho is not None:
@@ -261,7 +278,7 @@ class FormationController:
         self.vhat, self.v = self.dobs.step(self.vhat, v)
         self.k += 1
         self._last_u = u
-        return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot)
+        return TickOutput(u, sp_pos, sp_vel, sp_acc, error, slot, clipped)
 
     def coast(self, steps: int) -> None:
         """Advance ``steps`` ticks without a measurement or a new law evaluation (ticks the service

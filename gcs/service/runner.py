@@ -116,7 +116,8 @@ class LiveService:
             sysids, listen=parse_host_port(lk.listen, allow_port_zero=True), gcs_sysid=lk.gcs_sysid,
             gcs_compid=lk.gcs_compid, signing_key=signing_key,
             forward=parse_host_port(lk.forward) if lk.forward else None, tlog_path=tlog_path,
-            link_timeout_s=lk.link_timeout_s, link_recover_s=lk.link_recover_s, clock=clock,
+            link_timeout_s=lk.link_timeout_s, link_recover_s=lk.link_recover_s,
+            link_adaptive=lk.gap_model(), clock=clock,
             wall_clock=wall_clock,
         )
         self.waiter = MessageWaiter()
@@ -129,6 +130,8 @@ class LiveService:
             omega_rad_s=ctl.omega_rad_s, radius_m=ctl.radius_m, rate_hz=ctl.rate_hz,
             lambda_interval=ctl.lambda_interval, setpoint_mode=ctl.setpoint_mode, do_gain=ctl.do_gain,
             link_timeout_s=lk.link_timeout_s, ace_window_s=cfg.security.ace_window_s,
+            accel_limits=ctl.limits(), max_reference_gap=ctl.max_reference_gap,
+            max_extrapolation_s=ctl.max_extrapolation_s,
         )
         self.stats = TickStats()
         self.recorder = RunRecorder(len(sysids))
