@@ -22,8 +22,8 @@ import numpy as np
 
 from gcs.control import model
 from gcs.control.design.design_cache import default_design
-from gcs.control.formation import FormationController
 from gcs.control.design.regulator import leader_reference
+from gcs.control.formation import FormationController
 from gcs.control.setpoint import AccelLimits
 from gcs.control.topology import full
 
