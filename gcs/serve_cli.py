@@ -3,9 +3,14 @@
     gcs serve [--config gcs/serve_example.toml] [--listen 127.0.0.1:14550] [--no-forward] [--reacquire]
     gcs compare gcs/scenarios/live_transient.toml [--json]
 
-Exit codes: 0 a clean stop (SIGINT/SIGTERM or the end of ``--duration``), 1 a runtime failure (a port
-taken, vehicles not found at start-up), 2 bad options or a bad config file (one message naming the
-field).
+Exit codes: 0 a clean stop (SIGINT/SIGTERM or the end of ``--duration``; also when the report or a log
+could not be written: the run itself was fine, the error says what was lost), 1 a runtime failure (a
+port taken, vehicles not found at start-up), 2 bad options or a bad config file (one message naming
+the field).
+
+``serve`` writes its lines and its log records through :class:`gcs.service.output.LineOutput` (a
+bounded queue and a writer thread): a stdout or stderr nobody reads costs dropped lines, never a
+blocked tick.
 """
 
 from __future__ import annotations
@@ -34,11 +39,6 @@ EXIT_USAGE = 2
 
 def _err(msg: str) -> None:
     print(f"gcs: error: {msg}", file=sys.stderr, flush=True)
-
-
-def _say(line: str) -> None:
-    with contextlib.suppress(BrokenPipeError):
-        print(line, flush=True)
 
 
 def add_serve_arguments(p: argparse.ArgumentParser) -> None:
@@ -125,12 +125,26 @@ async def _run_with_signals(service: LiveService) -> int:
 
 
 def run_serve(args: argparse.Namespace) -> int:
+    from gcs.service.output import LineOutput, LineOutputHandler
+
+    out = LineOutput(sys.stdout, name="stdout")
+    err_out = LineOutput(sys.stderr, name="stderr")
+    handler = LineOutputHandler(err_out)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    logging.basicConfig(level=args.log_level, handlers=[handler], force=True)
+    try:
+        return _serve(args, out)
+    finally:
+        out.close()
+        err_out.close()
+
+
+def _serve(args: argparse.Namespace, out: Any) -> int:
     from gcs.links.fleet_link import FleetLinkError
     from gcs.service.config import ServeConfigError, load_serve_config
     from gcs.service.runner import LiveService, ServiceError
     from protocol.link import SigningKeyError, load_key_file
 
-    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
     try:
         _check_duration(args.duration)
         cfg = _post(load_serve_config(args.config, _overrides(args)), args)
@@ -140,7 +154,7 @@ def run_serve(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     try:
         service = LiveService(cfg, signing_key=key, duration_s=args.duration, tlog_path=_tlog_path(cfg),
-                              say=_say)
+                              say=out.say)
     except (ValueError, RuntimeError) as exc:
         _err(f"cannot set up the formation: {exc}")
         return EXIT_USAGE
@@ -150,15 +164,30 @@ def run_serve(args: argparse.Namespace) -> int:
         _err(str(exc))
         code = EXIT_RUNTIME
     result = service.result()
-    _say(f"gcs: stopped: {result['ticks']} ticks, late {result['late_ticks']}, lateness p99 "
-         f"{result.get('lateness_p99_ms', 0.0):.2f} ms")
+    result["output_dropped_lines"] = out.dropped
+    out.say(f"gcs: stopped: {result['ticks']} ticks, late {result['late_ticks']}, lateness p99 "
+            f"{result.get('lateness_p99_ms', 0.0):.2f} ms")
     if args.report:
         try:
-            Path(args.report).write_text(json.dumps(result, indent=2) + "\n")
-        except OSError as exc:
-            _err(f"cannot write the report {args.report}: {exc.strerror}")
-            return EXIT_RUNTIME
+            write_report(Path(args.report), result)
+        except OSError as exc:  # the flight was fine: say what was lost, keep its exit code
+            _err(f"cannot write the report {args.report}: {exc.strerror or exc}")
     return code
+
+
+def write_report(path: Path, result: dict[str, Any], *, opener: Any = None) -> None:
+    """The report as JSON, written to a temporary file and renamed: a full disk leaves no torn report
+    (OSError to the caller). ``opener``: injected in tests (a writer that raises ENOSPC)."""
+    tmp = path.with_name(path.name + ".tmp")
+    text = json.dumps(result, indent=2) + "\n"
+    try:
+        with (opener or open)(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+        tmp.replace(path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
 
 
 def add_parsers(sub: Any) -> None:

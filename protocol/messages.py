@@ -74,6 +74,10 @@ SERVICE_EVENT_KINDS: frozenset[str] = frozenset({
     "service_started", "service_stopped", "vehicle_acquired", "vehicle_lost", "drill_started",
     "drill_ended", "command_applied", "command_rejected", "bus_connected", "bus_disconnected",
     "bus_reconnected",
+}) | frozenset({
+    # the ground station's own hardening (gcs/links: gate, pinning, forwarding port; host faults)
+    "implausible_telemetry", "duplicate_sysid", "address_moved", "tool_command", "storage_error",
+    "vehicle_error",
 })
 EVENT_KINDS: frozenset[str] = SECURITY_EVENT_KINDS | SERVICE_EVENT_KINDS
 

@@ -15,7 +15,16 @@ this endpoint keeps one per sysid, as mavlink-router does). Per vehicle it keeps
   from the tool within 0.1 s is passed on once (:class:`protocol.link.Deduplicator`, the rule of
   mavlink-router and of the fleet's merged port).
 * **tlog**: every valid frame received and every frame sent, with its time (MAVProxy's format, read by
-  ``mavlogdump.py``).
+  ``mavlogdump.py``). A storage error (ENOSPC, EIO) stops the tlog, counts it and raises one
+  ``storage_error`` event; the link flies on.
+
+Hostile input (issue 14): each sysid's address is pinned (:mod:`gcs.links.pinning`; frames claiming it
+from elsewhere are counted, dropped and reported as ``duplicate_sysid``, rate-limited), each position
+is gated (:mod:`gcs.links.gate`; a vehicle that keeps failing raises ``implausible_telemetry``), each
+setpoint is bounded (:mod:`gcs.links.envelope`, once :attr:`FleetLink.envelope` is set). The mirror
+goes only to the configured destinations, whoever writes to the forwarding socket; a tool's commands
+are reported as ``tool_command`` events (one per tool per period) and dropped in ``read_only`` mode.
+Events leave through :attr:`FleetLink.on_event` ``(kind, reason, sysid, detail)``.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import operator
 import time
 from collections.abc import Callable, Iterable
@@ -30,7 +40,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gcs.links.envelope import SetpointEnvelope
+from gcs.links.gate import GateLimits
 from gcs.links.liveness import Liveness
+from gcs.links.pinning import PinLimits
+from gcs.links.throttle import Throttle
 from gcs.links.vehicle_view import VehicleView
 from protocol.link import (
     DatagramParser,
@@ -61,6 +75,11 @@ _FAST_TYPES = (mavlink2.MAVLink_set_position_target_local_ned_message,)
 _SETPOINT_ENCODER = FrameEncoder(mavlink2.MAVLink_set_position_target_local_ned_message)
 _VEHICLE_COMPID = 1
 _FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
+_MSG_LOCAL_POSITION_NED = 32
+
+_F32_MAX = 3.4e38
+
+EventSink = Callable[[str, str, "int | None", dict[str, Any]], object]
 
 
 class FleetLinkError(RuntimeError):
@@ -85,6 +104,14 @@ class LinkCounters(FrameCounters):
     from_tool: int = 0  # frames the tool sent, passed to the fleet
     from_tool_duplicates: int = 0
     from_tool_unroutable: int = 0  # a target the fleet does not have
+    from_tool_dropped_read_only: int = 0  # tool commands dropped by forward_read_only
+    rx_duplicate_sysid: int = 0  # frames claiming a fleet sysid from an address that is not its pinned one
+    address_moves: int = 0  # a pinned address moved (signed at once, or after the old one fell silent)
+    rx_implausible: int = 0  # positions the gate rejected (never reached the law)
+    tx_setpoints_clamped: int = 0  # setpoints moved onto the flyable envelope
+    tx_setpoints_dropped: int = 0  # non-finite setpoints not sent
+    tlog_errors: int = 0  # storage errors of the tlog (it stops at the first)
+    event_errors: int = 0  # the event sink raised
 
     def as_dict(self) -> dict[str, int]:
         import dataclasses
@@ -95,7 +122,7 @@ class LinkCounters(FrameCounters):
 @dataclass
 class _Tool:
     endpoint: UdpEndpoint
-    addr: Addr
+    addrs: list[Addr]
     parser: DatagramParser
     dedup: Deduplicator = field(default_factory=lambda: Deduplicator(_TOOL_DEDUP_WINDOW_S))
     counters: LinkCounters = field(default_factory=lambda: LinkCounters())
@@ -112,20 +139,32 @@ class FleetLink:
         gcs_sysid: int = 255,
         gcs_compid: int = 190,
         signing_key: bytes | None = None,
-        forward: Addr | None = None,
+        forward: Addr | list[Addr] | None = None,
         tlog_path: Path | None = None,
         link_timeout_s: float = 0.25,
         link_recover_s: float = 0.1,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
+        gate: GateLimits | None = None,
+        pin: PinLimits | None = None,
+        read_only: bool = False,
+        tool_event_period_s: float = 5.0,
+        duplicate_event_period_s: float = 10.0,
     ) -> None:
         self.sysids = [int(s) for s in sysids]
         self.listen = listen
         self.clock = clock
         self.wall_clock = wall_clock
         self.views: dict[int, VehicleView] = {
-            s: VehicleView(s, Liveness(link_timeout_s, link_recover_s)) for s in self.sysids
+            s: VehicleView.make(s, Liveness(link_timeout_s, link_recover_s), gate, pin) for s in self.sysids
         }
+        self.read_only = read_only
+        self._dup_throttle = Throttle(duplicate_event_period_s)
+        self._tool_throttle = Throttle(tool_event_period_s, max_keys=64)
+        #: The flyable envelope of a setpoint (set by the service once the formation's centre is known).
+        self.envelope: SetpointEnvelope | None = None
+        #: Where events go: (kind, reason, sysid, detail); None = counted only.
+        self.on_event: EventSink | None = None
         self.counters = LinkCounters()
         self._tx = Encoder(make_codec(gcs_sysid, gcs_compid, signing_key=signing_key))
         self._signs = signing_key is not None
@@ -134,7 +173,8 @@ class FleetLink:
         self._parser = DatagramParser(make_codec(gcs_sysid, gcs_compid), self.counters, count_accepted=False)
         self._signing = (SigningPolicy(signing_key, strict=True, wall_clock=wall_clock)
                          if signing_key else None)
-        self._forward_addr = forward
+        self._forward_addrs: list[Addr] | None = (
+            None if forward is None else [forward] if isinstance(forward, tuple) else list(forward))
         self._tlog_path = tlog_path
         self._tlog: TlogWriter | None = None
         self._main: UdpEndpoint | None = None
@@ -158,11 +198,12 @@ class FleetLink:
         try:
             self._main = await open_udp(self.listen[0], self.listen[1], queue_size=RX_QUEUE,
                                         counters=self.counters)
-            if self._forward_addr is not None:
+            if self._forward_addrs:
                 counters = LinkCounters()
                 ep = await open_udp("127.0.0.1", 0, queue_size=RX_QUEUE, counters=counters)
                 codec = make_codec(255, 190)
-                self._tool = _Tool(ep, self._forward_addr, DatagramParser(codec, counters), counters=counters)
+                self._tool = _Tool(ep, list(self._forward_addrs), DatagramParser(codec, counters),
+                                   counters=counters)
             if self._tlog_path is not None:
                 self._tlog_path.parent.mkdir(parents=True, exist_ok=True)
                 self._tlog = TlogWriter(self._tlog_path)
@@ -184,7 +225,10 @@ class FleetLink:
             self._tool = None
         if self._tlog is not None:
             tl, self._tlog = self._tlog, None
-            tl.close()
+            try:
+                tl.close()
+            except (OSError, ValueError) as exc:  # the last flush hit a full disk: counted, not raised
+                self._tlog_failed(exc)
 
     async def serve(self) -> None:
         """Receive until cancelled: the fleet endpoint and, with forwarding, the tool endpoint."""
@@ -218,13 +262,31 @@ class FleetLink:
                 continue
             if self._signing is not None and not self._signed_ok(msg):
                 continue
+            pv = view.pin.check(addr, t, position=msg.get_msgId() == _MSG_LOCAL_POSITION_NED,
+                                signed=self._signing is not None)
+            if not pv.accept:
+                st.rx_duplicate_sysid += 1
+                self._duplicate(view, addr, t)
+                continue
+            if pv.moved:
+                st.address_moves += 1
+                self._event("address_moved", f"vehicle {sysid}: address {_fmt(view.addr)} -> {_fmt(addr)}"
+                            + (" (signed frame)" if self._signing is not None else
+                               " (the old address silent, a position stream from the new one)"),
+                            sysid, old=_fmt(view.addr), new=_fmt(addr))
             st.rx_messages += 1
             accepted += 1
             view.addr = addr
             if self._tlog is not None:
-                self._tlog.write(bytes(msg.get_msgbuf()), self.wall_clock())
+                self._tlog_write(bytes(msg.get_msgbuf()))
+            rejected = view.gate.rejected
             if view.handle(msg, t):
                 self.link_events.append((sysid, "up", t))
+            if view.gate.rejected != rejected:
+                st.rx_implausible += 1
+                self._implausible(view, t)
+            elif view.implausible and not view.suspect(t):
+                view.implausible = False
             cb = self.on_message
             if cb is not None:
                 cb(sysid, msg, t)
@@ -233,8 +295,57 @@ class FleetLink:
             return
         tool = self._tool
         if tool is not None:
-            self._send_raw(tool.endpoint, data, tool.addr)
+            for dest in tool.addrs:
+                self._send_raw(tool.endpoint, data, dest)
             st.forwarded_to_tool += 1
+
+    def _duplicate(self, view: VehicleView, addr: Addr, t: float) -> None:
+        n = self._dup_throttle.hit(view.sysid, t)
+        if n is not None:
+            self._event("duplicate_sysid", f"vehicle {view.sysid}: {n} frame(s) claiming it from "
+                        f"{_fmt(addr)}, not its pinned address {_fmt(view.addr)}: dropped", view.sysid,
+                        source=_fmt(addr), pinned=_fmt(view.addr), frames=n, total=view.pin.duplicates)
+
+    def _implausible(self, view: VehicleView, t: float) -> None:
+        if view.implausible or not view.suspect(t):
+            return
+        view.implausible = True
+        g = view.gate
+        self._event("implausible_telemetry", f"vehicle {view.sysid}: {len(g._recent)} implausible positions "
+                    f"within {g.limits.suspect_window_s:g} s (rejected, not flown on): "
+                    + ", ".join(f"{k} {v}" for k, v in sorted(g.reasons.items())), view.sysid,
+                    rejected=g.rejected, accepted=g.accepted)
+
+    def _event(self, kind: str, reason: str, sysid: int | None, **detail: Any) -> None:
+        cb = self.on_event
+        log.warning("%s: %s", kind, reason)
+        if cb is None:
+            return
+        try:
+            cb(kind, reason, sysid, detail)
+        except Exception:  # reporting must never take the receive path down
+            self.counters.event_errors += 1
+            if self.counters.event_errors == 1:
+                log.exception("fleet link: event sink failed; counted, the link goes on")
+
+    def _tlog_write(self, frame: bytes) -> None:
+        tl = self._tlog
+        if tl is None:
+            return
+        try:
+            tl.write(frame, self.wall_clock())
+        except (OSError, ValueError) as exc:
+            self._tlog = None
+            with contextlib.suppress(Exception):
+                tl.close()
+            self._tlog_failed(exc)
+
+    def _tlog_failed(self, exc: BaseException) -> None:
+        self.counters.tlog_errors += 1
+        if self.counters.tlog_errors == 1:
+            why = getattr(exc, "strerror", None) or str(exc)
+            self._event("storage_error", f"tlog {self._tlog_path}: {why}; the tlog stopped, the formation "
+                        "flies on", None, what="tlog", path=str(self._tlog_path))
 
     def _signed_ok(self, msg: Any) -> bool:
         assert self._signing is not None
@@ -249,7 +360,8 @@ class FleetLink:
         main = self._main
         if tool is None or main is None:
             return
-        tool.addr = addr  # answer the tool where it is (a restarted MAVProxy may use another port)
+        # the mirror stays on the configured destinations: a datagram from any local sender must not
+        # move it (that was a way to take the tool's telemetry)
         st = self.counters
         for msg in tool.parser.parse(data):
             frame = bytes(msg.get_msgbuf())
@@ -257,6 +369,10 @@ class FleetLink:
                 st.from_tool_duplicates += 1
                 continue
             target = target_system_of(msg)
+            self._tool_event(addr, msg, target, t)
+            if self.read_only:
+                st.from_tool_dropped_read_only += 1
+                continue
             if target in (None, 0):
                 dests = [v.addr for v in self.views.values() if v.addr is not None]
             else:
@@ -267,9 +383,28 @@ class FleetLink:
                 dests = [view.addr]
             st.from_tool += 1
             if self._tlog is not None:
-                self._tlog.write(frame, self.wall_clock())
+                self._tlog_write(frame)
             for d in dests:
                 self._send_raw(main, frame, d)
+
+    def _tool_event(self, addr: Addr, msg: Any, target: int | None, t: float) -> None:
+        n = self._tool_throttle.hit(addr, t)
+        if n is None:
+            return
+        what = msg.get_type()
+        detail: dict[str, Any] = {"tool": _fmt(addr), "message": what, "target": target, "count": n,
+                                  "read_only": self.read_only}
+        if what == "PARAM_SET":
+            pid = msg.param_id
+            detail["param"] = (pid.decode("ascii", "replace") if isinstance(pid, bytes) else str(pid)
+                               ).split("\x00", 1)[0][:16]
+        elif what in ("COMMAND_LONG", "COMMAND_INT"):
+            detail["command"] = int(msg.command)
+        who = "every vehicle" if target in (None, 0) else f"vehicle {target}"
+        self._event("tool_command", f"tool {_fmt(addr)}: {what} to {who}"
+                    + (f" (+{n - 1} more since the last report)" if n > 1 else "")
+                    + (" dropped: read-only forwarding port" if self.read_only else ""),
+                    target if target not in (None, 0) and target in self.views else None, **detail)
 
     # ---------------------------------------------------------------------------- outbound
     def _send_raw(self, ep: UdpEndpoint, data: bytes, addr: Addr) -> bool:
@@ -304,11 +439,30 @@ class FleetLink:
                       vel_ned_mps: tuple[float, ...], acc_ned_mps2: tuple[float, ...], yaw_rad: float
                       ) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED) to vehicle ``sysid``, packed without a
-        message object: the tick's hot path (the bytes of ``send(sysid, MAVLink_set_position_target..)``)."""
+        message object: the tick's hot path (the bytes of ``send(sysid, MAVLink_set_position_target..)``).
+
+        With an :attr:`envelope`, the setpoint is bounded first (clamped and counted; a non-finite
+        one is not sent). Without one, a non-finite or float32-overflowing setpoint is not sent."""
         view = self.views.get(sysid)
         main = self._main
         if view is None or view.addr is None or main is None:
             self.counters.tx_no_address += 1
+            return False
+        env = self.envelope
+        if env is not None:
+            b = env.bound((pos_ned_m[0], pos_ned_m[1], pos_ned_m[2]),
+                          (vel_ned_mps[0], vel_ned_mps[1], vel_ned_mps[2]),
+                          (acc_ned_mps2[0], acc_ned_mps2[1], acc_ned_mps2[2]), yaw_rad)
+            if b is None:
+                self.counters.tx_setpoints_dropped += 1
+                return False
+            if b.clamped:
+                self.counters.tx_setpoints_clamped += 1
+            pos_ned_m, vel_ned_mps, acc_ned_mps2 = b.pos_ned_m, b.vel_ned_mps, b.acc_ned_mps2
+            yaw_rad = b.yaw_rad
+        elif not all(math.isfinite(x) and abs(x) < _F32_MAX
+                     for x in (*pos_ned_m, *vel_ned_mps, *acc_ned_mps2, yaw_rad)):
+            self.counters.tx_setpoints_dropped += 1
             return False
         frame = self.encode_fields(
             _SETPOINT_ENCODER, time_boot_ms & 0xFFFFFFFF, sysid, _VEHICLE_COMPID, _FRAME_LOCAL_NED, type_mask,
@@ -350,7 +504,7 @@ class FleetLink:
         st.tx_messages += 1
         st.tx_bytes += len(frame)
         if self._tlog is not None:
-            self._tlog.write(frame, self.wall_clock())
+            self._tlog_write(frame)
         return True
 
     # ----------------------------------------------------------------------------- helpers
@@ -368,3 +522,7 @@ class FleetLink:
     def drain_link_events(self) -> list[tuple[int, str, float]]:
         out, self.link_events = self.link_events, []
         return out
+
+
+def _fmt(addr: Addr | None) -> str:
+    return "none" if addr is None else f"{addr[0]}:{addr[1]}"

@@ -7,6 +7,11 @@ LOCAL_POSITION_NED sample with its arrival time, the applied actuator values whe
 them (NAMED_VALUE_FLOAT THRUST/BETA), and the last COMMAND_ACK / PARAM_VALUE per command / name (the
 service waits on those). Inbound messages are dispatched through a table; a message type the view does
 not use is ignored.
+
+Nothing a vehicle sends can make the view unbounded or non-finite: every LOCAL_POSITION_NED goes
+through the vehicle's :class:`gcs.links.gate.TelemetryGate` (a rejected sample is counted and never
+becomes :attr:`VehicleView.sample`; a vehicle that keeps sending them is ``suspect``), non-finite
+NAMED_VALUE_FLOAT/PARAM_VALUE values are dropped, and the per-name tables are capped.
 """
 
 from __future__ import annotations
@@ -17,7 +22,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from gcs.links.gate import GateLimits, TelemetryGate
 from gcs.links.liveness import Liveness
+from gcs.links.pinning import AddressPin, PinLimits
 from protocol import ardupilot
 from protocol.link import LinkQuality
 
@@ -28,6 +35,11 @@ Addr = tuple[str, int]
 _SAFETY_ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 _MAV_STATE_CRITICAL = 5
 _MODE_NAMES: dict[int, str] = {}
+_KNOWN_MODES = frozenset(int(m) for m in ardupilot.PlaneMode)
+_MAX_NAMES = 64  # NAMED_VALUE_FLOAT names kept (a vehicle reports a handful)
+_MAX_PARAMS = 1024  # PARAM_VALUE names kept
+_MAX_ACKS = 256
+_MAX_ABS_VALUE = 1.0e9  # a reported actuator or parameter beyond this is not one
 
 
 @dataclass(frozen=True)
@@ -91,6 +103,21 @@ class VehicleView:
     params: dict[str, tuple[float, float]] = field(default_factory=dict)  # name -> (value, t_s)
     statustext: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=20))
     clock: ClockOffset = field(default_factory=ClockOffset)
+    gate: TelemetryGate = field(default_factory=TelemetryGate)
+    pin: AddressPin = field(default_factory=AddressPin)
+    dropped_values: int = 0  # non-finite or out-of-range NAMED_VALUE_FLOAT/PARAM_VALUE, or a full table
+    #: set by the link while the gate finds the vehicle suspect (an ``implausible_telemetry`` event went out)
+    implausible: bool = False
+
+    @classmethod
+    def make(cls, sysid: int, liveness: Liveness, gate: GateLimits | None = None,
+             pin: PinLimits | None = None) -> VehicleView:
+        return cls(sysid, liveness, gate=TelemetryGate(gate or GateLimits()),
+                   pin=AddressPin(pin or PinLimits()))
+
+    def suspect(self, now_s: float) -> bool:
+        """The gate rejected ``suspect_rejects`` samples within its window up to ``now_s``."""
+        return self.gate.suspect(now_s)
 
     @property
     def mode_name(self) -> str:
@@ -99,7 +126,9 @@ class VehicleView:
             return "?"
         name = _MODE_NAMES.get(m)
         if name is None:  # the enum lookup costs microseconds: once per mode number, not per tick
-            name = _MODE_NAMES[m] = ardupilot.mode_name(m)
+            name = ardupilot.mode_name(m)
+            if m in _KNOWN_MODES:  # any uint32 can arrive: cache only the real modes (bounded)
+                _MODE_NAMES[m] = name
         return name
 
     @property
@@ -134,27 +163,41 @@ def _heartbeat(v: VehicleView, msg: Any, t_s: float) -> None:
 
 
 def _local_position(v: VehicleView, msg: Any, t_s: float) -> None:
-    vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-    if not all(math.isfinite(float(x)) for x in vals):
-        return  # never feed NaN into the observers
+    pos = (float(msg.x), float(msg.y), float(msg.z))
+    vel = (float(msg.vx), float(msg.vy), float(msg.vz))
     tb = int(msg.time_boot_ms)
+    if not v.gate.check(pos, vel, tb / 1000.0, t_s).accepted:
+        return  # never feed an impossible sample (or its clock) to the observers
     taken = tb / 1000.0 + v.clock.update(tb / 1000.0, t_s)
-    v.sample = PositionSample((float(msg.x), float(msg.y), float(msg.z)),
-                              (float(msg.vx), float(msg.vy), float(msg.vz)), tb, t_s, taken)
+    v.sample = PositionSample(pos, vel, tb, t_s, taken)
+
+
+def _value_ok(v: VehicleView, table: dict[Any, Any], key: Any, value: float, cap: int) -> bool:
+    full = key not in table and len(table) >= cap
+    if full or not (math.isfinite(value) and abs(value) <= _MAX_ABS_VALUE):
+        v.dropped_values += 1
+        return False
+    return True
 
 
 def _named_value(v: VehicleView, msg: Any, t_s: float) -> None:
     name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else str(msg.name)
-    v.actuators[name.split("\x00", 1)[0]] = float(msg.value)
+    key, value = name.split("\x00", 1)[0], float(msg.value)
+    if _value_ok(v, v.actuators, key, value, _MAX_NAMES):
+        v.actuators[key] = value
 
 
 def _command_ack(v: VehicleView, msg: Any, t_s: float) -> None:
-    v.acks[int(msg.command)] = (int(msg.result), t_s)
+    cmd = int(msg.command)
+    if cmd in v.acks or len(v.acks) < _MAX_ACKS:
+        v.acks[cmd] = (int(msg.result), t_s)
 
 
 def _param_value(v: VehicleView, msg: Any, t_s: float) -> None:
     pid = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
-    v.params[pid.split("\x00", 1)[0]] = (float(msg.param_value), t_s)
+    key, value = pid.split("\x00", 1)[0], float(msg.param_value)
+    if _value_ok(v, v.params, key, value, _MAX_PARAMS):
+        v.params[key] = (value, t_s)
 
 
 def _statustext(v: VehicleView, msg: Any, t_s: float) -> None:

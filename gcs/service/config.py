@@ -19,6 +19,7 @@ from protocol.net import is_loopback_host, parse_host_port
 __all__ = [
     "ControlSection",
     "FleetSection",
+    "GateSection",
     "LinkSection",
     "SecuritySection",
     "ServeConfig",
@@ -54,8 +55,21 @@ class LinkSection(BaseModel):
     heartbeat_hz: float = Field(1.0, gt=0.0, le=50.0, description="GCS HEARTBEAT rate, Hz")
     telemetry_hz: float = Field(50.0, gt=0.0, le=200.0,
                                 description="LOCAL_POSITION_NED rate asked of every vehicle, Hz")
-    forward: str | None = Field("127.0.0.1:14551", description="HOST:PORT a MAVLink tool listens on "
-                                "(mavproxy.py --master=udpin:127.0.0.1:14551); null = no forwarding")
+    forward: str | list[str] | None = Field(
+        "127.0.0.1:14551", description="HOST:PORT a MAVLink tool listens on (mavproxy.py "
+        "--master=udpin:127.0.0.1:14551), or a list of them; the mirror goes only there, whoever sends to "
+        "the forwarding socket; null = no forwarding")
+    forward_read_only: bool = Field(False, description="drop every command a tool sends through the "
+                                    "forwarding port (counted); the mirror goes on")
+    tool_event_period_s: float = Field(5.0, gt=0.0, le=3600.0, description="a tool's commands are one "
+                                       "tool_command event per this period per tool (the first at once), s")
+    pin_switch_silent_s: float = Field(1.0, gt=0.0, le=600.0, description="a vehicle's pinned address "
+                                       "moves (unsigned) only after it has been silent this long, s")
+    pin_switch_frames: int = Field(10, ge=1, le=100_000, description="... and this many positions came "
+                                   "from the one new address")
+    pin_switch_span_s: float = Field(0.5, ge=0.0, le=600.0, description="... over at least this long, s")
+    duplicate_event_period_s: float = Field(10.0, gt=0.0, le=3600.0, description="one duplicate_sysid "
+                                            "event per vehicle per this period, s")
     tlog_dir: str | None = Field("logs", description="directory of the session tlog (both directions); "
                                  "null = no tlog")
     signing_key: str | None = Field(None, description="fleet signing key file (32 raw bytes, 64 hex chars "
@@ -69,8 +83,43 @@ class LinkSection(BaseModel):
     @model_validator(mode="after")
     def _addresses(self) -> LinkSection:
         _check_addr(self.listen, self.allow_remote, listen=True)
-        if self.forward is not None:
-            _check_addr(self.forward, self.allow_remote, listen=False)
+        for fwd in self.forward_list:
+            _check_addr(fwd, self.allow_remote, listen=False)
+        return self
+
+    @property
+    def forward_list(self) -> list[str]:
+        """The forwarding destinations (empty: no forwarding port)."""
+        if self.forward is None:
+            return []
+        return [self.forward] if isinstance(self.forward, str) else list(self.forward)
+
+
+class GateSection(BaseModel):
+    """Telemetry plausibility (gcs/links/gate.py): the envelope of a fixed-wing sample and of a setpoint."""
+
+    model_config = _Strict
+    airspeed_min_mps: float = Field(12.0, gt=0.0, le=200.0, description="stall speed (documentation of "
+                                    "the envelope; ground speed is not gated below: wind)")
+    airspeed_max_mps: float = Field(45.0, gt=0.0, le=300.0, description="the vehicles' AIRSPEED_MAX: "
+                                    "setpoint velocities are clamped to it, m/s")
+    wind_max_mps: float = Field(15.0, ge=0.0, le=100.0, description="ground speed may exceed airspeed "
+                                "by this much (telemetry speed envelope), m/s")
+    accel_max_mps2: float = Field(15.0, gt=0.0, le=200.0, description="largest believable and commanded "
+                                  "acceleration, m/s^2 (the airframe turns at ~1 g)")
+    jump_margin_m: float = Field(5.0, ge=0.0, le=1e4, description="position noise allowance of a sample, m")
+    persist_s: float = Field(0.5, ge=0.0, le=600.0, description="a new regime (a jump that keeps up) is "
+                             "believed after this long of consistent samples, s")
+    suspect_rejects: int = Field(10, ge=1, le=100_000, description="this many rejected samples ...")
+    suspect_window_s: float = Field(5.0, gt=0.0, le=3600.0, description="... within this window flag "
+                                    "the vehicle (implausible_telemetry), s")
+    reach_margin_m: float = Field(300.0, ge=0.0, le=1e6, description="a follower setpoint lies within "
+                                  "radius + largest offset + this of the circle centre, m")
+
+    @model_validator(mode="after")
+    def _speeds(self) -> GateSection:
+        if self.airspeed_min_mps >= self.airspeed_max_mps:
+            raise ValueError("airspeed_min_mps must be below airspeed_max_mps")
         return self
 
 
@@ -211,6 +260,7 @@ class ServeConfig(BaseModel):
     status: StatusSection = Field(default_factory=lambda: StatusSection.model_validate({}))
     security: SecuritySection = Field(default_factory=lambda: SecuritySection.model_validate({}))
     bus: BusSection = Field(default_factory=lambda: BusSection.model_validate({}))
+    gate: GateSection = Field(default_factory=lambda: GateSection.model_validate({}))
 
     @model_validator(mode="after")
     def _consistent(self) -> ServeConfig:

@@ -35,7 +35,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gcs.control import topology as topo
+from gcs.links.envelope import SetpointEnvelope
 from gcs.links.fleet_link import FleetLink, FleetLinkError
+from gcs.links.gate import GateLimits
+from gcs.links.pinning import PinLimits
 from gcs.service.config import ServeConfig
 from gcs.service.formation_loop import FormationLoop, TickSnapshot
 from gcs.service.recorder import RunRecorder
@@ -112,13 +115,25 @@ class LiveService:
         self.duration_s = scenario.duration_s if duration_s is None and scenario is not None else duration_s
         sysids = cfg.fleet.sysids
         lk = cfg.link
+        gt = cfg.gate
         self.link = FleetLink(
             sysids, listen=parse_host_port(lk.listen, allow_port_zero=True), gcs_sysid=lk.gcs_sysid,
             gcs_compid=lk.gcs_compid, signing_key=signing_key,
-            forward=parse_host_port(lk.forward) if lk.forward else None, tlog_path=tlog_path,
+            forward=[parse_host_port(f) for f in lk.forward_list] or None, tlog_path=tlog_path,
             link_timeout_s=lk.link_timeout_s, link_recover_s=lk.link_recover_s, clock=clock,
             wall_clock=wall_clock,
+            gate=GateLimits(airspeed_max_mps=gt.airspeed_max_mps, wind_max_mps=gt.wind_max_mps,
+                            accel_max_mps2=gt.accel_max_mps2, jump_margin_m=gt.jump_margin_m,
+                            persist_s=gt.persist_s, suspect_rejects=gt.suspect_rejects,
+                            suspect_window_s=gt.suspect_window_s),
+            pin=PinLimits(switch_silent_s=lk.pin_switch_silent_s, switch_min_frames=lk.pin_switch_frames,
+                          switch_min_span_s=lk.pin_switch_span_s),
+            read_only=lk.forward_read_only, tool_event_period_s=lk.tool_event_period_s,
+            duplicate_event_period_s=lk.duplicate_event_period_s,
         )
+        #: per-vehicle failures of the tick's send work (contained: counted, logged once per vehicle)
+        self.vehicle_errors: dict[int, int] = {}
+        self.storage_errors: dict[str, int] = {}
         self.waiter = MessageWaiter()
         self.link.on_message = self.waiter.feed
         ctl = cfg.control
@@ -180,9 +195,16 @@ class LiveService:
             try:
                 if self.bridge is not None:
                     await asyncio.to_thread(self.bridge.close)  # the bus flushes events, then closes
+            except (OSError, ValueError) as exc:  # a full disk at the last event: counted, still exit 0
+                self._storage_error("shutdown", exc)
             finally:
                 self.link.close()
         return 0
+
+    def _storage_error(self, what: str, exc: BaseException) -> None:
+        n = self.storage_errors[what] = self.storage_errors.get(what, 0) + 1
+        if n == 1:
+            self.say(f"gcs: storage error ({what}): {getattr(exc, 'strerror', None) or exc}; flying on")
 
     def _open_bridge(self) -> None:
         """The Zenoh bus (unless ``bus.enabled`` is off) and the event log, wired as tick hook and
@@ -192,7 +214,12 @@ class LiveService:
 
         cfg = self.cfg
         log_path = cfg.security.event_log
-        event_log = EventLog(log_path) if log_path else None
+        event_log = None
+        if log_path:
+            try:
+                event_log = EventLog(log_path)
+            except OSError as exc:  # an unwritable log must not keep the formation on the ground
+                self._storage_error("event_log", exc)
         bus = None
         if cfg.bus.enabled:
             from gcs.bus import Bus
@@ -202,6 +229,12 @@ class LiveService:
         self.bridge = bridge = BusBridge(self, bus, event_log, wall_clock=self.wall_clock)
         bridge.start(asyncio.get_running_loop())
         self.hooks.append(bridge.on_tick)
+        self.link.on_event = lambda kind, reason, sysid, detail: bridge.service_event(
+            kind, reason, sysid=sysid, **detail)
+        if event_log is not None:
+            event_log.on_error = lambda exc: bridge.service_event(
+                "storage_error", f"event log {event_log.path}: {getattr(exc, 'strerror', None) or exc}; "
+                "events go on on the bus only", what="event_log", path=str(event_log.path))
         self.decision_sinks.append(bridge.on_decision)
         self.link_sinks.append(bridge.on_link)
         if bus is not None:
@@ -349,6 +382,11 @@ class LiveService:
             if self.t0_mono is None:  # the formation's t = 0 is the first tick's deadline
                 self.t0_mono = deadline
                 self.loop.start(views, deadline)
+                gt = self.cfg.gate
+                self.link.envelope = SetpointEnvelope.for_formation(
+                    self.loop._centre, self.loop.radius_m, self.cfg.control.offsets_ne_m(self.loop.N),
+                    margin_m=gt.reach_margin_m, speed_max_mps=gt.airspeed_max_mps,
+                    accel_max_mps2=gt.accel_max_mps2)
                 gc.collect()  # start-up garbage out, the long-lived objects out of the collector's way
                 gc.freeze()
                 self.say(f"gcs: formation started: leader {self.cfg.fleet.leader}, followers "
@@ -363,9 +401,12 @@ class LiveService:
             send_t = self.clock()
             boot_ms = int(t_s * 1000)
             for sp in setpoints:  # packed without a message object (the tick's hot path)
-                e = sp.extrapolated(send_t)
-                self.link.send_setpoint(e.sysid, boot_ms, _TYPE_MASK, e.pos_ned_m, e.vel_ned_mps,
-                                        e.acc_ned_mps2, e.yaw_rad)
+                try:
+                    e = sp.extrapolated(send_t)
+                    self.link.send_setpoint(e.sysid, boot_ms, _TYPE_MASK, e.pos_ned_m, e.vel_ned_mps,
+                                            e.acc_ned_mps2, e.yaw_rad)
+                except Exception as exc:  # one vehicle's bad numbers never take the process down
+                    self._vehicle_error(sp.sysid, exc)
             self.recorder.record(snap)
             self.last_snapshot = snap
             self._run_actions(t_s)
@@ -378,6 +419,15 @@ class LiveService:
             st.compute_s.append(self.clock() - now)
             sched.step_done()
             st.late, st.skipped = sched.late, sched.skipped
+
+    def _vehicle_error(self, sysid: int, exc: Exception) -> None:
+        n = self.vehicle_errors[sysid] = self.vehicle_errors.get(sysid, 0) + 1
+        if n == 1:
+            log.error("vehicle %d: setpoint not sent (%s: %s); counted, the others fly on", sysid,
+                      type(exc).__name__, exc)
+            if self.bridge is not None:
+                self.bridge.service_event("vehicle_error", f"vehicle {sysid}: setpoint not sent "
+                                          f"({type(exc).__name__}: {exc})", sysid=sysid)
 
     def _report_links(self, t_s: float) -> None:
         for sysid, state, t in self.link.drain_link_events():
@@ -437,6 +487,12 @@ class LiveService:
                                "skipped_ticks": self.stats.skipped, "coasted_ticks": self.loop.coasted,
                                **self.stats.percentiles_ms(),
                                "link": self.link.counters.as_dict(),
+                               "vehicle_errors": {str(k): v for k, v in self.vehicle_errors.items()},
+                               "storage_errors": dict(self.storage_errors),
+                               "gate": {str(s): {"accepted": v.gate.accepted, "rejected": v.gate.rejected,
+                                                 "reasons": dict(v.gate.reasons),
+                                                 "duplicates": v.pin.duplicates}
+                                        for s, v in self.link.views.items()},
                                "bus_bridge_errors": dict(self.bridge.errors) if self.bridge else {}}
         with contextlib.suppress(ValueError):
             window = self.scenario.window_s if self.scenario is not None else None
