@@ -79,7 +79,12 @@ class LineOutput:
     def _run(self) -> None:
         fd = self._fd
         while True:
-            line = self._q.get()
+            try:
+                line = self._q.get(timeout=0.2)
+            except queue.Empty:
+                if self._closed:
+                    return  # closed and drained (the stop marker may not have fitted in the queue)
+                continue
             if line is _STOP:
                 return
             data = (line + "\n").encode("utf-8", "replace")
