@@ -16,10 +16,12 @@ from typing import Any
 
 import pytest
 
+from gcs.control import topology as topo
 from gcs.eventlog import EventLog
 from gcs.links.fleet_link import FleetLink
 from gcs.serve_cli import write_report
 from gcs.service.output import LineOutput
+from gcs.service.recorder import RunRecorder
 from protocol.link import Encoder
 from protocol.mavlink import make_codec
 from protocol.mavlink import mavlink2 as ml
@@ -221,3 +223,26 @@ def test_the_forwarding_mirror_stays_on_its_tools_and_tool_commands_are_events(r
         assert ctr.from_tool == 0 and ctr.from_tool_dropped_read_only == 31 and veh.got == []
     else:
         assert ctr.from_tool == 31 and len(veh.got) == 31
+
+
+# ------------------------------------------------------------------------------------ run record
+def test_the_run_record_is_a_ring_bounded_by_its_byte_budget() -> None:
+    """Row: the per-tick run record held ~1.8 GB at 100 vehicles after 2 h (a 360k-tick deque)."""
+    import numpy as np
+
+    from gcs.service.formation_loop import TickSnapshot
+
+    budget = 1 << 20
+    rec = RunRecorder(100, max_bytes=budget)
+    cap = rec.capacity
+    assert cap == budget // (8 * (1 + 6 * 100))
+    graph = topo.preset("line", 99)
+    for k in range(3 * cap + 7):
+        e = np.full((100, 2), float(k))
+        rec.record(TickSnapshot(0.02 * k, k, (), graph, 0.0, e, False, error_ne_m=e,
+                                pos_ne_m=e, slot_ne_m=e))
+    a = rec.arrays()
+    assert len(rec) == cap and a["t"].shape == (cap,) and rec.nbytes <= budget
+    assert a["error"][0, 0, 0] == 2 * cap + 7 and a["error"][-1, 0, 0] == 3 * cap + 6  # oldest first
+    assert np.all(np.diff(a["t"]) > 0)
+    assert rec.ace(list(range(1, 101)))["ace"] > 0

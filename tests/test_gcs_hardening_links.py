@@ -363,3 +363,30 @@ def test_spoofed_heartbeats_do_not_hide_a_real_cut_nor_take_the_address() -> Non
         fleet.advance()
     assert lost_at is not None and 2.0 < lost_at <= 2.0 + 0.25 + 2 * DT
     assert fleet.link.views[3].addr == fleet.addr[3] and fleet.link.views[3].pin.moves == 0
+
+
+# ------------------------------------------------------------------------------- receive path
+def test_the_receive_path_keeps_every_vehicle_datagram_under_a_flood_and_sheds_the_rest() -> None:
+    """Row: 50k garbage datagrams/s (6-13 false link losses: the kernel dropped vehicles' datagrams
+    with the flood). Sorting by source: a pinned vehicle's datagrams are never shed; noise is rejected
+    before the parser; the other sources share a bounded queue with a per-source cap."""
+    from gcs.links.fleet_link import LinkCounters
+    from gcs.links.rx import ShedReceiver
+
+    ctr = LinkCounters()
+    rx = ShedReceiver(ctr, other_max=1000, per_source_max=100)
+    veh = ("127.0.0.1", 14001)
+    rx.trusted = {veh}
+    frame = Encoder(make_codec(1, 1)).encode(ml.MAVLink_heartbeat_message(1, 3, 129, 15, 4, 3))
+    forged = Encoder(make_codec(3, 1)).encode(ml.MAVLink_heartbeat_message(1, 3, 129, 12, 4, 3))
+    for k in range(100_000):
+        rx.datagram_received(b"\x00garbage" if k % 2 else b"\xfd\x09junk", ("127.0.0.1", 30000))
+        rx.datagram_received(forged, ("127.0.0.1", 31000 + k % 50))
+        if k % 1000 == 0:
+            rx.datagram_received(frame, veh)
+    assert len(rx.vehicle) == 100  # all of them
+    assert len(rx.other) == 1000 and ctr.rx_invalid_datagrams == 100_000
+    assert ctr.rx_shed == 100_000 - 1000
+    assert max(rx._per_source.values()) <= 100
+    rx.pop_other()
+    assert sum(rx._per_source.values()) == len(rx.other)

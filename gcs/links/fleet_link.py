@@ -44,6 +44,7 @@ from gcs.links.envelope import SetpointEnvelope
 from gcs.links.gate import GateLimits
 from gcs.links.liveness import Liveness
 from gcs.links.pinning import PinLimits
+from gcs.links.rx import ShedReceiver, open_shed_udp
 from gcs.links.throttle import Throttle
 from gcs.links.vehicle_view import VehicleView
 from protocol.link import (
@@ -95,6 +96,7 @@ class LinkCounters(FrameCounters):
     rx_bad_signature: int = 0
     rx_replay: int = 0
     rx_dropped_overflow: int = 0
+    rx_shed: int = 0  # datagrams from non-vehicle sources dropped under load (vehicle frames go first)
     tx_messages: int = 0
     tx_bytes: int = 0
     tx_errors: int = 0
@@ -178,6 +180,7 @@ class FleetLink:
         self._tlog_path = tlog_path
         self._tlog: TlogWriter | None = None
         self._main: UdpEndpoint | None = None
+        self._rx: ShedReceiver | None = None
         self._tool: _Tool | None = None
         #: Called with (sysid, msg, t_s) for every accepted message (after the view is updated).
         self.on_message: Callable[[int, Any, float], None] | None = None
@@ -196,8 +199,8 @@ class FleetLink:
 
     async def open(self) -> None:
         try:
-            self._main = await open_udp(self.listen[0], self.listen[1], queue_size=RX_QUEUE,
-                                        counters=self.counters)
+            self._main, self._rx = await open_shed_udp(self.listen[0], self.listen[1], self.counters)
+            self._refresh_trusted()
             if self._forward_addrs:
                 counters = LinkCounters()
                 ep = await open_udp("127.0.0.1", 0, queue_size=RX_QUEUE, counters=counters)
@@ -221,6 +224,9 @@ class FleetLink:
                 with contextlib.suppress(Exception):
                     ep.close()
         self._main = None
+        if self._rx is not None:
+            self._rx.close()
+            self._rx = None
         if self._tool is not None:
             self._tool = None
         if self._tlog is not None:
@@ -234,7 +240,8 @@ class FleetLink:
         """Receive until cancelled: the fleet endpoint and, with forwarding, the tool endpoint."""
         assert self._main is not None, "not open"
         async with asyncio.TaskGroup() as tg:
-            tg.create_task(self._rx_loop(self._main, self._handle_fleet), name="fleet-rx")
+            assert self._rx is not None
+            tg.create_task(self._rx.consume(self._handle_fleet, self.clock), name="fleet-rx")
             if self._tool is not None:
                 tg.create_task(self._rx_loop(self._tool.endpoint, self._handle_tool), name="tool-rx")
 
@@ -276,7 +283,9 @@ class FleetLink:
                             sysid, old=_fmt(view.addr), new=_fmt(addr))
             st.rx_messages += 1
             accepted += 1
-            view.addr = addr
+            if view.addr != addr:
+                view.addr = addr
+                self._refresh_trusted()
             if self._tlog is not None:
                 self._tlog_write(bytes(msg.get_msgbuf()))
             rejected = view.gate.rejected
@@ -298,6 +307,11 @@ class FleetLink:
             for dest in tool.addrs:
                 self._send_raw(tool.endpoint, data, dest)
             st.forwarded_to_tool += 1
+
+    def _refresh_trusted(self) -> None:
+        """The receive path's vehicle addresses (served first under a flood): the pinned ones."""
+        if self._rx is not None:
+            self._rx.trusted = {v.addr for v in self.views.values() if v.addr is not None}
 
     def _duplicate(self, view: VehicleView, addr: Addr, t: float) -> None:
         n = self._dup_throttle.hit(view.sysid, t)

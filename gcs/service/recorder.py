@@ -1,4 +1,4 @@
-"""The run record of the live service: per tick the formation errors, positions and slots (bounded).
+"""The run record of the live service: per tick the formation errors, positions and slots (a bounded ring).
 
 From it: the ACE entries over a window, exactly as the offline simulator reports them (``gcs.control.ace``:
 the squared L2 norm per vehicle and axis, ``integral`` mode, m^2 s), and the time series for plots.
@@ -6,7 +6,6 @@ the squared L2 norm per vehicle and axis, ``integral`` mode, m^2 s), and the tim
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -22,37 +21,68 @@ F64 = NDArray[np.float64]
 
 
 class RunRecorder:
-    """Keeps the newest ``max_ticks`` ticks (default 2 h at 50 Hz)."""
+    """Keeps the newest ticks in a ring of preallocated arrays: at most ``max_ticks`` (default 2 h at
+    50 Hz) and at most ``max_bytes`` of arrays (default 64 MB: 86 min of 5 vehicles, 4.4 min of 100),
+    whichever is fewer. The ring grows by doubling up to that capacity, then overwrites the oldest
+    tick: memory is bounded by the budget, whatever the run's length, the fleet's size or the traffic
+    (a flood or a long flight cannot grow it)."""
 
-    def __init__(self, n_vehicles: int, max_ticks: int = 360_000) -> None:
+    _INITIAL = 4096
+
+    def __init__(self, n_vehicles: int, max_ticks: int = 360_000, max_bytes: int = 64 << 20) -> None:
         self.n_vehicles = n_vehicles
-        self._t: deque[float] = deque(maxlen=max_ticks)
-        self._err: deque[F64] = deque(maxlen=max_ticks)
-        self._pos: deque[F64] = deque(maxlen=max_ticks)
-        self._slot: deque[F64] = deque(maxlen=max_ticks)
+        per_tick = 8 * (1 + 3 * 2 * max(1, n_vehicles))
+        self.capacity = max(2, min(max_ticks, max_bytes // per_tick))
+        self._n = 0  # ticks recorded in total
+        self._alloc(min(self.capacity, self._INITIAL))
+
+    def _alloc(self, cap: int) -> None:
+        V = self.n_vehicles
+        t, e, p, sl = (np.zeros(cap), np.zeros((cap, V, 2)), np.zeros((cap, V, 2)), np.zeros((cap, V, 2)))
+        if self._n:
+            old = self._ordered()
+            k = old[0].size
+            t[:k], e[:k], p[:k], sl[:k] = old
+        self._t, self._err, self._pos, self._slot = t, e, p, sl
 
     def __len__(self) -> int:
-        return len(self._t)
+        return min(self._n, self.capacity)
 
     def record(self, snap: TickSnapshot) -> None:
-        self._t.append(snap.t_s)
+        cap = self._t.size
+        if self._n >= cap and cap < self.capacity:
+            self._alloc(min(self.capacity, 2 * cap))
+            cap = self._t.size
+        i = self._n % cap
+        self._t[i] = snap.t_s
         if snap.error_ne_m is not None and snap.pos_ne_m is not None and snap.slot_ne_m is not None:
-            # the tick's own arrays (fresh per tick, never written again): no per-vehicle loop
-            self._err.append(snap.error_ne_m)
-            self._pos.append(snap.pos_ne_m)
-            self._slot.append(snap.slot_ne_m)
-            return
-        self._err.append(np.array([v.error_m for v in snap.vehicles]))
-        self._pos.append(np.array([v.pos_ned_m[:2] for v in snap.vehicles]))
-        self._slot.append(np.array([v.slot_ne_m for v in snap.vehicles]))
+            self._err[i] = snap.error_ne_m
+            self._pos[i] = snap.pos_ne_m
+            self._slot[i] = snap.slot_ne_m
+        else:
+            self._err[i] = [v.error_m for v in snap.vehicles]
+            self._pos[i] = [v.pos_ned_m[:2] for v in snap.vehicles]
+            self._slot[i] = [v.slot_ne_m for v in snap.vehicles]
+        self._n += 1
+
+    def _ordered(self) -> tuple[F64, F64, F64, F64]:
+        cap = self._t.size
+        n = min(self._n, cap)
+        if self._n <= cap:
+            idx = np.arange(n)
+        else:
+            start = self._n % cap
+            idx = np.concatenate([np.arange(start, cap), np.arange(0, start)])
+        return self._t[idx], self._err[idx], self._pos[idx], self._slot[idx]
+
+    @property
+    def nbytes(self) -> int:
+        return int(self._t.nbytes + self._err.nbytes + self._pos.nbytes + self._slot.nbytes)
 
     def arrays(self) -> dict[str, F64]:
-        """``t`` (T,), ``error``/``pos``/``slot`` (T, V, 2)."""
-        if not self._t:
-            empty = np.zeros((0, self.n_vehicles, 2))
-            return {"t": np.zeros(0), "error": empty, "pos": empty, "slot": empty}
-        return {"t": np.asarray(self._t), "error": np.stack(self._err), "pos": np.stack(self._pos),
-                "slot": np.stack(self._slot)}
+        """``t`` (T,), ``error``/``pos``/``slot`` (T, V, 2), oldest first."""
+        t, e, p, sl = self._ordered()
+        return {"t": t, "error": e, "pos": p, "slot": sl}
 
     def ace(self, sysids: Sequence[int], window_s: tuple[float, float] | None = None) -> dict[str, Any]:
         """ACE and its entries over ``window_s`` (default: the whole record), named as Table 3's columns
