@@ -17,7 +17,8 @@ import time
 from pathlib import Path
 
 MODULES = ("tests.bench_synthesis", "tests.bench_control", "tests.bench_vehicle", "tests.bench_attack",
-           "tests.bench_live", "tests.bench_security", "tests.bench_security_live", "tests.bench_zenoh")
+           "tests.bench_live", "tests.bench_security", "tests.bench_security_live", "tests.bench_zenoh",
+           "tests.bench_gcs_rx", "tests.bench_gcs_memory")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -390,3 +390,16 @@ def test_the_receive_path_keeps_every_vehicle_datagram_under_a_flood_and_sheds_t
     assert max(rx._per_source.values()) <= 100
     rx.pop_other()
     assert sum(rx._per_source.values()) == len(rx.other)
+
+
+def test_gate_a_ground_station_stall_is_no_reason_to_reject() -> None:
+    """Under load the ground station may drain a second of queued samples at once: they arrive late
+    (rx interval >> vehicle interval), which is delay, not implausibility."""
+    g = TelemetryGate(GateLimits())
+    _stream(g, 0.0, 1.0)
+    rx = 2.0  # a 1 s stall: the samples taken in 1.0..2.0 are all processed at 2.0
+    t = 1.0
+    while t < 2.0 - 1e-9:
+        assert g.check((31.4 * t, 0.0, -100.0), (31.4, 0.0, 0.0), t, rx).accepted, t
+        t = round(t + DT, 6)
+    assert g.rejected == 0

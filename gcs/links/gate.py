@@ -6,8 +6,9 @@ LOCAL_POSITION_NED is believed only when a fixed-wing could have flown it. Every
 * **bounds**: every field finite, position within ``max_abs_pos_m`` of the origin, horizontal speed
   at most ``airspeed_max_mps + wind_max_mps``, vertical speed at most ``vz_max_mps``;
 * **consistency** with the last accepted sample over the interval ``dt`` of the vehicle's own clock
-  (time_boot_ms), which must have advanced like the arrival times on ours (within ``clock_tol_s``:
-  a forged timestamp cannot stretch the interval further): the position must lie within
+  (time_boot_ms), which may not have advanced more than the arrival times on ours (plus
+  ``clock_tol_s``: a forged timestamp cannot stretch the interval; a late arrival -- network delay, a
+  stalled ground station draining a burst -- is no reason to reject): the position must lie within
   ``0.5 a_max dt^2 + jitter_s v_max + jump_margin_m`` of the last one moved along its velocity, the
   velocity within ``a_max (dt + jitter_s) + vel_margin_mps`` of the last one;
 * **persistence**: a rejected sample starts a candidate regime; later samples consistent with the
@@ -156,9 +157,10 @@ class TelemetryGate:
         lim = self.limits
         dt_rx = b.rx_s - a.rx_s
         dt = b.boot_s - a.boot_s
-        # the vehicle's clock must follow ours (a forged time_boot would re-date the sample); within
-        # that tolerance its own interval is the better one (a burst drained late arrives at once)
-        if dt_rx < 0.0 or dt < 0.0 or abs(dt - dt_rx) > lim.clock_tol_s + 0.05 * dt_rx:
+        # the vehicle's clock may not run ahead of ours (a forged time_boot would stretch the interval
+        # and re-date the sample); it may lag: a sample delayed in the network or drained late by a
+        # stalled ground station is old, not implausible. Its own interval is the one to check.
+        if dt_rx < 0.0 or dt < 0.0 or dt - dt_rx > lim.clock_tol_s + 0.05 * dt_rx:
             return "clock"
         span = dt + lim.jitter_s
         amax = lim.accel_max_mps2

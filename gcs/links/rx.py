@@ -78,7 +78,7 @@ class ShedReceiver(asyncio.DatagramProtocol):
                 except OSError:
                     self.counters.tx_errors += 1  # e.g. ICMP port unreachable surfaced on read
                     break
-                take(d, (a[0], a[1]))
+                take(d, a if len(a) == 2 else (a[0], a[1]))  # IPv6 adds flowinfo, scope
         self.ready.set()
 
     def error_received(self, exc: Exception) -> None:
