@@ -403,3 +403,25 @@ def test_gate_a_ground_station_stall_is_no_reason_to_reject() -> None:
         assert g.check((31.4 * t, 0.0, -100.0), (31.4, 0.0, 0.0), t, rx).accepted, t
         t = round(t + DT, 6)
     assert g.rejected == 0
+
+
+def test_a_stalled_loop_takes_the_vehicles_waiting_datagrams_before_a_liveness_verdict() -> None:
+    """Under load the event loop stalls; when it wakes, the tick's timer may run before the receive
+    task, with the vehicles' datagrams already read. update_liveness takes them first: no false loss."""
+    from gcs.links.rx import ShedReceiver
+
+    t = [0.0]
+    link = FleetLink([1], clock=lambda: t[0])
+    rx = link._rx = ShedReceiver(link.counters)
+    enc = Encoder(make_codec(1, 1))
+    veh = ("127.0.0.1", 14001)
+    for k in range(11):  # 0.2 s at 50 Hz: the link is up
+        link._handle_fleet(enc.encode(ml.MAVLink_heartbeat_message(1, 3, 129, 15, 4, 3)), veh, 0.02 * k)
+        link.update_liveness(0.02 * k)
+    assert link.views[1].liveness.up
+    for k in range(11, 31):  # the next 0.4 s, all of it read at once after a stall
+        pos = ml.MAVLink_local_position_ned_message(20 * k, 0, 0, 0, 30, 0, 0)
+        rx.datagram_received(enc.encode(pos), veh)
+    t[0] = 0.6
+    assert link.update_liveness(0.6) == []
+    assert link.views[1].liveness.up and not rx.vehicle

@@ -528,7 +528,11 @@ class FleetLink:
             mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
 
     def update_liveness(self, t_s: float) -> list[int]:
-        """Advance every vehicle's liveness to ``t_s``; the sysids whose link was just lost."""
+        """Advance every vehicle's liveness to ``t_s``; the sysids whose link was just lost. The
+        vehicles' datagrams already received are taken first (a stalled event loop must not turn
+        into a false link loss)."""
+        if self._rx is not None:
+            self._rx.drain_vehicles(self._handle_fleet, t_s)
         lost = [s for s, v in self.views.items() if v.liveness.update(t_s)]
         self.link_events.extend((s, "lost", t_s) for s in lost)
         return lost

@@ -112,6 +112,27 @@ class ShedReceiver(asyncio.DatagramProtocol):
         self._per_source[addr] = n + 1
         self.other.append((data, addr))
 
+    def poll(self) -> None:
+        """Read what the socket holds now (non-blocking), as a readiness event would."""
+        s = self._sock
+        if s is None:
+            return
+        try:
+            d, a = s.recvfrom(65536)
+        except OSError:  # nothing waiting (BlockingIOError) or an ICMP error: nothing to take
+            return
+        self.datagram_received(d, a)
+
+    def drain_vehicles(self, handle: Callable[[bytes, Addr, float], None], t: float) -> None:
+        """Hand every queued vehicle datagram to ``handle`` now (before a liveness verdict: after a
+        stall of the event loop the timer may run before the consumer task, with the vehicles'
+        datagrams already read and waiting here)."""
+        self.poll()
+        veh = self.vehicle
+        while veh:
+            data, addr = veh.popleft()
+            handle(data, addr, t)
+
     # ----------------------------------------------------------------------------- consumer
     def pop_other(self) -> Datagram:
         data, addr = self.other.popleft()

@@ -420,6 +420,10 @@ class LiveService:
             sched.step_done()
             st.late, st.skipped = sched.late, sched.skipped
 
+    def _event_log_errors(self) -> int:
+        el = self.bridge.event_log if self.bridge is not None else None
+        return el.errors if el is not None else 0
+
     def _vehicle_error(self, sysid: int, exc: Exception) -> None:
         n = self.vehicle_errors[sysid] = self.vehicle_errors.get(sysid, 0) + 1
         if n == 1:
@@ -489,6 +493,7 @@ class LiveService:
                                "link": self.link.counters.as_dict(),
                                "vehicle_errors": {str(k): v for k, v in self.vehicle_errors.items()},
                                "storage_errors": dict(self.storage_errors),
+                               "event_log_errors": self._event_log_errors(),
                                "gate": {str(s): {"accepted": v.gate.accepted, "rejected": v.gate.rejected,
                                                  "reasons": dict(v.gate.reasons),
                                                  "duplicates": v.pin.duplicates}
