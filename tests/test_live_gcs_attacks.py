@@ -238,11 +238,11 @@ def test_a_spoofer_on_another_port_neither_steals_setpoints_nor_hides_a_real_cut
 def test_a_full_event_log_disk_and_a_stdout_nobody_reads(tmp_path: Path, procs: list[Proc]) -> None:
     """Rows: the event log's disk full (shutdown raised: exit 1, no --report) and nobody reads stdout
     (a blocking print on the event loop: one tick 10.6 s late, all LOITER). The event log is /dev/full
-    (every write ENOSPC); stdout is a pipe nobody reads, filled by 100 status lines/s."""
+    (every write ENOSPC); stdout is a pipe nobody reads, filled by up to 500 status lines/s."""
     probe = Probe(PAPER_OFFSETS)
     report = tmp_path / "report.json"
     errf = (tmp_path / "stderr.txt").open("w")
-    cfg = _config(tmp_path, "[status]\ninterval_s = 0.01\n")
+    cfg = _config(tmp_path, "[status]\ninterval_s = 0.002\n")
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     gcs_port = free_udp_port()  # nobody reads stdout: no "listening" line to wait for
