@@ -13,7 +13,9 @@ Figures:
   (what the flooder managed on this machine) and ``gcs_rx_kernel_drops``;
 * ``gcs_rx_false_link_losses``: "link lost" verdicts while the vehicles kept streaming (target 0);
 * ``gcs_rx_shed``: datagrams of the flood dropped by the ground station's own shedding;
-* ``gcs_rx_tick_lateness_p99_ms`` over the whole run, ``gcs_rx_load_avg_1m`` of the machine.
+* ``gcs_rx_tick_lateness_p99_ms`` over the whole run, ``gcs_rx_load_avg_1m`` of the machine;
+* ``gcs_rx_gate_accepted`` / ``gcs_rx_gate_rejected``: the telemetry gate's verdicts on the vehicles'
+  positions over the run (target: no rejection of a real vehicle).
 """
 
 from __future__ import annotations
@@ -105,6 +107,9 @@ def run() -> dict[str, Any]:
         "gcs_rx_ticks": int(rep["ticks"]),
         "gcs_rx_rss_during_flood_mb": [round(rss0, 1), round(rss1, 1)],
         "gcs_rx_load_avg_1m": round(os.getloadavg()[0], 2),
+        # the telemetry gate over the whole run (normal flight; the flood is not from a vehicle address)
+        "gcs_rx_gate_accepted": sum(int(g["accepted"]) for g in rep["gate"].values()),
+        "gcs_rx_gate_rejected": sum(int(g["rejected"]) for g in rep["gate"].values()),
     }
 
 

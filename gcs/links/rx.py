@@ -32,7 +32,7 @@ Datagram = tuple[bytes, Addr]
 class ShedReceiver(asyncio.DatagramProtocol):
     """The protocol of the fleet socket; :attr:`trusted` is the set of pinned vehicle addresses."""
 
-    def __init__(self, counters: Any, *, batch: int = 2048, vehicle_max: int = 16384, other_max: int = 2048,
+    def __init__(self, counters: Any, *, batch: int = 256, vehicle_max: int = 16384, other_max: int = 2048,
                  per_source_max: int = 256, max_sources: int = 1024) -> None:
         self.counters = counters
         self.batch = batch
