@@ -23,37 +23,25 @@ F64 = NDArray[np.float64]
 class RunRecorder:
     """Keeps the newest ticks in a ring of preallocated arrays: at most ``max_ticks`` (default 2 h at
     50 Hz) and at most ``max_bytes`` of arrays (default 64 MB: 86 min of 5 vehicles, 4.4 min of 100),
-    whichever is fewer. The ring grows by doubling up to that capacity, then overwrites the oldest
-    tick: memory is bounded by the budget, whatever the run's length, the fleet's size or the traffic
-    (a flood or a long flight cannot grow it)."""
-
-    _INITIAL = 4096
+    whichever is fewer; then the oldest tick is overwritten. Memory is bounded by the budget whatever
+    the run's length, the fleet's size or the traffic. The arrays are allocated zeroed (``calloc``):
+    the pages become resident as ticks are written, 248 B per tick of 5 vehicles, smoothly up to the
+    budget (no copy, no step)."""
 
     def __init__(self, n_vehicles: int, max_ticks: int = 360_000, max_bytes: int = 64 << 20) -> None:
         self.n_vehicles = n_vehicles
         per_tick = 8 * (1 + 3 * 2 * max(1, n_vehicles))
-        self.capacity = max(2, min(max_ticks, max_bytes // per_tick))
+        self.capacity = cap = max(2, min(max_ticks, max_bytes // per_tick))
+        V = n_vehicles
         self._n = 0  # ticks recorded in total
-        self._alloc(min(self.capacity, self._INITIAL))
-
-    def _alloc(self, cap: int) -> None:
-        V = self.n_vehicles
-        t, e, p, sl = (np.zeros(cap), np.zeros((cap, V, 2)), np.zeros((cap, V, 2)), np.zeros((cap, V, 2)))
-        if self._n:
-            old = self._ordered()
-            k = old[0].size
-            t[:k], e[:k], p[:k], sl[:k] = old
-        self._t, self._err, self._pos, self._slot = t, e, p, sl
+        self._t = np.zeros(cap)
+        self._err, self._pos, self._slot = np.zeros((cap, V, 2)), np.zeros((cap, V, 2)), np.zeros((cap, V, 2))
 
     def __len__(self) -> int:
         return min(self._n, self.capacity)
 
     def record(self, snap: TickSnapshot) -> None:
-        cap = self._t.size
-        if self._n >= cap and cap < self.capacity:
-            self._alloc(min(self.capacity, 2 * cap))
-            cap = self._t.size
-        i = self._n % cap
+        i = self._n % self.capacity
         self._t[i] = snap.t_s
         if snap.error_ne_m is not None and snap.pos_ne_m is not None and snap.slot_ne_m is not None:
             self._err[i] = snap.error_ne_m
