@@ -425,3 +425,14 @@ def test_a_stalled_loop_takes_the_vehicles_waiting_datagrams_before_a_liveness_v
     t[0] = 0.6
     assert link.update_liveness(0.6) == []
     assert link.views[1].liveness.up and not rx.vehicle
+
+
+def test_gate_an_old_sample_arriving_late_does_not_make_the_next_one_look_early() -> None:
+    """A sample delayed 0.7 s (a stalled sender's queue) and then the current one, on time: the
+    vehicle's interval between them (0.7 s) exceeds ours (0 s), which is delay of the first, not a
+    clock running ahead; the least-delayed sample is the reference."""
+    g = TelemetryGate(GateLimits())
+    _stream(g, 0.0, 1.0)
+    assert g.check((31.4 * 1.0, 0.0, -100.0), (31.4, 0.0, 0.0), 1.0, 1.7).accepted  # 0.7 s late
+    assert g.check((31.4 * 1.7, 0.0, -100.0), (31.4, 0.0, 0.0), 1.7, 1.7).accepted  # on time
+    assert all(_stream(g, 1.72, 2.5)) and g.rejected == 0

@@ -6,9 +6,10 @@ LOCAL_POSITION_NED is believed only when a fixed-wing could have flown it. Every
 * **bounds**: every field finite, position within ``max_abs_pos_m`` of the origin, horizontal speed
   at most ``airspeed_max_mps + wind_max_mps``, vertical speed at most ``vz_max_mps``;
 * **consistency** with the last accepted sample over the interval ``dt`` of the vehicle's own clock
-  (time_boot_ms), which may not have advanced more than the arrival times on ours (plus
-  ``clock_tol_s``: a forged timestamp cannot stretch the interval; a late arrival -- network delay, a
-  stalled ground station draining a burst -- is no reason to reject): the position must lie within
+  (time_boot_ms), which may not run ahead of ours: no sample may arrive earlier (arrival minus vehicle
+  time) than the least-delayed believed one, less ``clock_tol_s`` (a forged timestamp cannot stretch
+  the interval; a late arrival -- network delay, a stalled sender or ground station draining a burst --
+  is no reason to reject): the position must lie within
   ``0.5 a_max dt^2 + jitter_s v_max + jump_margin_m`` of the last one moved along its velocity, the
   velocity within ``a_max (dt + jitter_s) + vel_margin_mps`` of the last one;
 * **persistence**: a rejected sample starts a candidate regime; later samples consistent with the
@@ -89,6 +90,8 @@ class TelemetryGate:
     _cand_first_rx: float = 0.0
     _cand_n: int = 0
     _recent: deque[float] = field(default_factory=deque)
+    _min_offset: float | None = None  # smallest (arrival - vehicle time) of the believed samples, s
+    _offset_rx: float = 0.0
 
     def suspect(self, now_s: float) -> bool:
         """``suspect_rejects`` rejections within the last ``suspect_window_s``."""
@@ -109,14 +112,12 @@ class TelemetryGate:
         new = _Track(pos, vel, boot_s, rx_s)
         track = self._track
         if track is None:
-            self._track = new
-            self.accepted += 1
+            self._believe(new, reset=True)
             return _ACCEPT
         why = self._inconsistent(track, new)
         if not why:
-            self._track = new
+            self._believe(new)
             self._cand = None
-            self.accepted += 1
             return _ACCEPT
         cand = self._cand
         if cand is not None and not self._inconsistent(cand, new):
@@ -124,13 +125,24 @@ class TelemetryGate:
             self._cand_n += 1
             lim = self.limits
             if rx_s - self._cand_first_rx >= lim.persist_s and self._cand_n >= lim.persist_min_samples:
-                self._track, self._cand = new, None
-                self.accepted += 1
+                self._believe(new, reset=True)  # a rebooted vehicle has another clock offset
+                self._cand = None
                 self.regimes += 1
                 return GateVerdict(True, regime=True)
         else:
             self._cand, self._cand_first_rx, self._cand_n = new, rx_s, 1
         return self._reject(why, rx_s)
+
+    def _believe(self, new: _Track, reset: bool = False) -> None:
+        self._track = new
+        self.accepted += 1
+        off = new.rx_s - new.boot_s
+        cur = self._min_offset
+        if cur is None or reset:
+            self._min_offset = off
+        else:  # allowed to grow slowly (1 ms/s), so a drifting clock is followed
+            self._min_offset = min(off, cur + 1e-3 * max(0.0, new.rx_s - self._offset_rx))
+        self._offset_rx = new.rx_s
 
     def _reject(self, why: str, rx_s: float) -> GateVerdict:
         self.rejected += 1
@@ -155,12 +167,12 @@ class TelemetryGate:
 
     def _inconsistent(self, a: _Track, b: _Track) -> str:
         lim = self.limits
-        dt_rx = b.rx_s - a.rx_s
         dt = b.boot_s - a.boot_s
-        # the vehicle's clock may not run ahead of ours (a forged time_boot would stretch the interval
-        # and re-date the sample); it may lag: a sample delayed in the network or drained late by a
-        # stalled ground station is old, not implausible. Its own interval is the one to check.
-        if dt_rx < 0.0 or dt < 0.0 or dt - dt_rx > lim.clock_tol_s + 0.05 * dt_rx:
+        # the vehicle's clock may not run ahead of ours: a sample may arrive late (network delay, a
+        # stalled sender or ground station draining a burst) but never earlier than the least-delayed
+        # sample seen (a forged time_boot would stretch the interval and re-date the sample)
+        off = self._min_offset
+        if dt < 0.0 or (off is not None and b.rx_s - b.boot_s < off - lim.clock_tol_s):
             return "clock"
         span = dt + lim.jitter_s
         amax = lim.accel_max_mps2
