@@ -436,3 +436,18 @@ def test_gate_an_old_sample_arriving_late_does_not_make_the_next_one_look_early(
     assert g.check((31.4 * 1.0, 0.0, -100.0), (31.4, 0.0, 0.0), 1.0, 1.7).accepted  # 0.7 s late
     assert g.check((31.4 * 1.7, 0.0, -100.0), (31.4, 0.0, 0.0), 1.7, 1.7).accepted  # on time
     assert all(_stream(g, 1.72, 2.5)) and g.rejected == 0
+
+
+@pytest.mark.parametrize("module", ["gate", "pinning", "envelope", "throttle"])
+def test_the_gate_pinning_envelope_and_throttle_are_pure(module: str) -> None:
+    import ast
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parent.parent / "gcs" / "links" / f"{module}.py"
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(src.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+    assert not names & {"asyncio", "socket", "zenoh", "pymavlink", "protocol.link", "time"}, names
