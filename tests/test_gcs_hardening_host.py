@@ -7,6 +7,7 @@ nobody reads is a real pipe nobody reads; the forwarding port is a real loopback
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import errno
 import os
 import threading
@@ -116,6 +117,11 @@ def test_say_never_blocks_on_a_pipe_nobody_reads() -> None:
     into a pipe nobody reads: every say returns at once, the excess is dropped and counted, close
     gives up after its timeout."""
     r, w = os.pipe()
+    os.set_blocking(w, False)
+    with contextlib.suppress(BlockingIOError):
+        while True:  # the pipe is full before the first line: nobody has read it for a while
+            os.write(w, b"x" * 4096)
+    os.set_blocking(w, True)
     stream = os.fdopen(w, "w")
     out = LineOutput(stream, max_lines=100)
     worst = 0.0

@@ -86,6 +86,9 @@ def _hold(probe: Probe, seconds: float, gcs: Proc | None = None) -> float:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         worst = max(worst, *probe.formation_errors(PAPER_OFFSETS).values())
+        now = time.monotonic()  # fresh telemetry: a dead ground station forwards nothing (stale = "fine")
+        assert all(now - probe.heard.get(s, 0.0) < 1.0 for s in range(1, 6)), (
+            probe.heard, gcs.text()[-3000:] if gcs is not None else "")
         assert all(probe.mode.get(s) == GUIDED for s in range(1, 6)), (
             probe.mode, gcs.text()[-3000:] if gcs is not None else "")
         time.sleep(0.05)
