@@ -528,11 +528,15 @@ class FleetLink:
             mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
 
     def update_liveness(self, t_s: float) -> list[int]:
-        """Advance every vehicle's liveness to ``t_s``; the sysids whose link was just lost. The
-        vehicles' datagrams already received are taken first (a stalled event loop must not turn
-        into a false link loss)."""
-        if self._rx is not None:
-            self._rx.drain_vehicles(self._handle_fleet, t_s)
+        """Advance every vehicle's liveness to ``t_s``; the sysids whose link was just lost. When a
+        vehicle has been silent for half its timeout, the vehicles' datagrams already received are
+        taken first (a stalled event loop must not turn into a false link loss); otherwise the tick
+        sees the samples the receive task handled, as before. (Draining at every tick changed the
+        live flight: gcs compare's live_transient ratio went from 1.03 to 1.22-1.29, not understood.)"""
+        rx = self._rx
+        if rx is not None and any(v.liveness.age_s(t_s) > 0.5 * v.liveness.timeout_s
+                                  for v in self.views.values()):
+            rx.drain_vehicles(self._handle_fleet, t_s)
         lost = [s for s, v in self.views.items() if v.liveness.update(t_s)]
         self.link_events.extend((s, "lost", t_s) for s in lost)
         return lost
