@@ -33,7 +33,7 @@ def snapshot(s: SecuritySchema) -> dict[str, Any]:
     """Everything observable plus the private timers (a refused command must not touch them)."""
     return copy.deepcopy({
         "state": s.state_dict(), "epoch": s.epoch, "status": [s.status(x) for x in fleet(s)],
-        "vars": {k: v for k, v in vars(s).items() if k != "config"},
+        "vars": {k: v for k, v in vars(s._s).items() if k != "config"},  # its SchemaState
     })
 
 

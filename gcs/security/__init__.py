@@ -3,7 +3,13 @@
 * :mod:`.types`: inputs (:class:`VehicleObs`, :class:`TickObs`), actions, :class:`Decision`;
 * :mod:`.config`: :class:`SecurityConfig`;
 * :mod:`.rewiring`: the graph with nodes removed and rewired (``bridge`` / ``nearest``), coverage;
-* :mod:`.schema`: :class:`SecuritySchema`, called once per control tick.
+* :mod:`.schema`: :class:`SecuritySchema`, called once per control tick: its state queries and the
+  tick's rule pass (ACE rule included); it owns a :class:`~.state.SchemaState` the rule modules share;
+* :mod:`.state`: that state, the regraph-and-coverage step and the decision builder;
+* :mod:`.outage`: the common-mode outage (rule 0);
+* :mod:`.recovery`: mode facts, link loss and return, the staged rejoin, the leader's return;
+* :mod:`.commands`: the operator commands and gain reports behind the schema's methods;
+* :mod:`.checks`: input checks of times and intervals.
 """
 
 from .config import SecurityConfig
