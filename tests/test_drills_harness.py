@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from gcs.drills.harness import HarnessError, _Proc
+from gcs.drills.procs import HarnessError, Proc
 
 _CHILD = ("import signal, sys, time\n"
           "signal.signal(signal.SIGINT, lambda *a: sys.exit(0))\n"
@@ -19,7 +19,7 @@ _CHILD = ("import signal, sys, time\n"
 
 
 def test_a_stalled_process_gets_sigcont_then_sigint_and_exits_cleanly(tmp_path: Path) -> None:
-    p = _Proc("child", [sys.executable, "-c", _CHILD], tmp_path, dict(os.environ))
+    p = Proc("child", [sys.executable, "-c", _CHILD], tmp_path, dict(os.environ))
     assert p.wait_for(re.compile("^ready$"), 20.0)
     p.signal(signal.SIGSTOP)  # what a stall drill does
     t0 = time.monotonic()
@@ -30,7 +30,7 @@ def test_a_stalled_process_gets_sigcont_then_sigint_and_exits_cleanly(tmp_path: 
 
 
 def test_a_process_that_dies_before_it_is_ready_is_one_clear_error(tmp_path: Path) -> None:
-    p = _Proc("child", [sys.executable, "-c", "import sys; sys.exit('bad option --x')"], tmp_path,
+    p = Proc("child", [sys.executable, "-c", "import sys; sys.exit('bad option --x')"], tmp_path,
               dict(os.environ))
     try:
         p.wait_for(re.compile("ready"), 20.0)
@@ -52,11 +52,11 @@ def _state(sysid: int, t_s: float, slot: tuple[float, float], age_s: float, stat
 def test_a_slot_published_while_the_leader_was_not_heard_is_not_judged() -> None:
     """A fleet stall freezes the published slots (the stale leader plus the offset) while the frames
     the fleet sends on resume are dated inside the stall: such a slot must not be read as an error."""
-    from gcs.drills.harness import _Observer
     from gcs.drills.matrix import load_matrix
+    from gcs.drills.observer import Observer
 
     drill = load_matrix().drills()[0]
-    obs = _Observer(drill, time.monotonic)
+    obs = Observer(drill, time.monotonic)
     obs.off_service = 0.0
     for s in drill.sysids:
         obs.off_vehicle[s] = 0.0
@@ -72,7 +72,7 @@ def test_a_slot_published_while_the_leader_was_not_heard_is_not_judged() -> None
     assert err[0] == 10.0  # the leader heard: judged
     assert math.isnan(err[1])  # the leader silent 0.5 s: the slot is not known
     # the virtual leader on (the leader published as lost): the slot is the reference, judged
-    obs2 = _Observer(drill, time.monotonic)
+    obs2 = Observer(drill, time.monotonic)
     obs2.off_service = 0.0
     for s in drill.sysids:
         obs2.off_vehicle[s] = 0.0
