@@ -61,8 +61,8 @@ def test_a_full_tlog_disk_stops_the_tlog_with_one_event_and_the_link_goes_on(tmp
         await link.open()
         try:
             link.on_event = lambda kind, reason, sysid, detail: events.append((kind, detail))
-            assert link._tlog is not None
-            link._tlog.write = _enospc  # type: ignore[method-assign]
+            assert link._tlog.writer is not None
+            link._tlog.writer.write = _enospc  # type: ignore[method-assign]
             enc = Encoder(make_codec(1, 1))
             for k in range(50):
                 link._handle_fleet(enc.encode(ml.MAVLink_heartbeat_message(1, 3, 129, 15, 4, 3)),

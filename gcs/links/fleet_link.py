@@ -13,10 +13,11 @@ this endpoint keeps one per sysid, as mavlink-router does). Per vehicle it keeps
   is routed by ``target_system`` to that vehicle (``0``/none: to every vehicle), byte for byte, from
   the main socket, so the vehicles' replies come back here and are mirrored in turn. The same frame
   from the tool within 0.1 s is passed on once (:class:`protocol.link.Deduplicator`, the rule of
-  mavlink-router and of the fleet's merged port).
+  mavlink-router and of the fleet's merged port); the tool side's rules are :mod:`gcs.links.tool_port`.
 * **tlog**: every valid frame received and every frame sent, with its time (MAVProxy's format, read by
   ``mavlogdump.py``). A storage error (ENOSPC, EIO) stops the tlog, counts it and raises one
-  ``storage_error`` event; the link flies on.
+  ``storage_error`` event; the link flies on (:mod:`gcs.links.link_tlog`). Counters:
+  :class:`LinkCounters` (:mod:`gcs.links.link_counters`).
 
 Hostile input (issue 14): each sysid's address is pinned (:mod:`gcs.links.pinning`; frames claiming it
 from elsewhere are counted, dropped and reported as ``duplicate_sysid``, rate-limited), each position
@@ -37,28 +38,27 @@ import operator
 import select
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from gcs.links.envelope import SetpointEnvelope
 from gcs.links.gap_model import GapModelConfig
 from gcs.links.gate import GateLimits
+from gcs.links.link_counters import LinkCounters
+from gcs.links.link_tlog import LinkTlog
 from gcs.links.liveness import Liveness
 from gcs.links.pinning import PinLimits
 from gcs.links.rx import ShedReceiver, open_shed_udp
 from gcs.links.throttle import Throttle
+from gcs.links.tool_port import Addr, ToolPort
+from gcs.links.tool_port import fmt_addr as _fmt
 from gcs.links.vehicle_view import VehicleView
 from protocol.link import (
     DatagramParser,
-    Deduplicator,
     Encoder,
-    FrameCounters,
     SigningPolicy,
-    TlogWriter,
     UdpEndpoint,
     open_udp,
-    target_system_of,
 )
 from protocol.mavlink import FrameEncoder, make_codec, mavlink2
 
@@ -66,10 +66,7 @@ __all__ = ["FleetLink", "FleetLinkError", "LinkCounters"]
 
 log = logging.getLogger("gcs.links")
 
-Addr = tuple[str, int]
-
 RX_QUEUE = 8192
-_TOOL_DEDUP_WINDOW_S = 0.1
 
 #: Message types the link packs with a precomputed struct layout (:class:`protocol.mavlink.FrameEncoder`)
 #: instead of pymavlink's ``msg.pack``: the setpoint of every flown vehicle at the tick rate. The bytes
@@ -87,49 +84,6 @@ EventSink = Callable[[str, str, "int | None", dict[str, Any]], object]
 
 class FleetLinkError(RuntimeError):
     """The link could not start (e.g. the listen port is taken)."""
-
-
-@dataclass
-class LinkCounters(FrameCounters):
-    """Receive counters of the fleet endpoint (the frame checks of :class:`FrameCounters`) and ours."""
-
-    rx_unknown_sysid: int = 0  # valid frames from a sysid that is not in the fleet (ignored)
-    rx_unsigned_rejected: int = 0
-    rx_bad_signature: int = 0
-    rx_replay: int = 0
-    rx_dropped_overflow: int = 0
-    rx_shed: int = 0  # datagrams from non-vehicle sources dropped under load (vehicle frames go first)
-    tx_messages: int = 0
-    tx_bytes: int = 0
-    tx_errors: int = 0
-    tx_no_address: int = 0  # a send to a vehicle not heard yet
-    tx_dropped_backpressure: int = 0
-    forwarded_to_tool: int = 0  # datagrams mirrored to the tool
-    from_tool: int = 0  # frames the tool sent, passed to the fleet
-    from_tool_duplicates: int = 0
-    from_tool_unroutable: int = 0  # a target the fleet does not have
-    from_tool_dropped_read_only: int = 0  # tool commands dropped by forward_read_only
-    rx_duplicate_sysid: int = 0  # frames claiming a fleet sysid from an address that is not its pinned one
-    address_moves: int = 0  # a pinned address moved (signed at once, or after the old one fell silent)
-    rx_implausible: int = 0  # positions the gate rejected (never reached the law)
-    tx_setpoints_clamped: int = 0  # setpoints moved onto the flyable envelope
-    tx_setpoints_dropped: int = 0  # non-finite setpoints not sent
-    tlog_errors: int = 0  # storage errors of the tlog (it stops at the first)
-    event_errors: int = 0  # the event sink raised
-
-    def as_dict(self) -> dict[str, int]:
-        import dataclasses
-
-        return dataclasses.asdict(self)
-
-
-@dataclass
-class _Tool:
-    endpoint: UdpEndpoint
-    addrs: list[Addr]
-    parser: DatagramParser
-    dedup: Deduplicator = field(default_factory=lambda: Deduplicator(_TOOL_DEDUP_WINDOW_S))
-    counters: LinkCounters = field(default_factory=lambda: LinkCounters())
 
 
 class FleetLink:
@@ -182,11 +136,10 @@ class FleetLink:
                          if signing_key else None)
         self._forward_addrs: list[Addr] | None = (
             None if forward is None else [forward] if isinstance(forward, tuple) else list(forward))
-        self._tlog_path = tlog_path
-        self._tlog: TlogWriter | None = None
+        self._tlog = LinkTlog(tlog_path, wall_clock, self.counters, self._event)
         self._main: UdpEndpoint | None = None
         self._rx: ShedReceiver | None = None
-        self._tool: _Tool | None = None
+        self._tool: ToolPort | None = None
         #: Called with (sysid, msg, t_s) for every accepted message (after the view is updated).
         self.on_message: Callable[[int, Any, float], None] | None = None
         #: Link state changes (sysid, "up" | "lost", t_s), drained by the owner.
@@ -210,11 +163,9 @@ class FleetLink:
                 counters = LinkCounters()
                 ep = await open_udp("127.0.0.1", 0, queue_size=RX_QUEUE, counters=counters)
                 codec = make_codec(255, 190)
-                self._tool = _Tool(ep, list(self._forward_addrs), DatagramParser(codec, counters),
-                                   counters=counters)
-            if self._tlog_path is not None:
-                self._tlog_path.parent.mkdir(parents=True, exist_ok=True)
-                self._tlog = TlogWriter(self._tlog_path)
+                self._tool = ToolPort(ep, list(self._forward_addrs), DatagramParser(codec, counters),
+                                      self._tool_throttle, counters=counters)
+            self._tlog.open()
         except OSError as exc:
             self.close()
             raise FleetLinkError(f"cannot open the fleet link: {exc}") from exc
@@ -234,12 +185,7 @@ class FleetLink:
             self._rx = None
         if self._tool is not None:
             self._tool = None
-        if self._tlog is not None:
-            tl, self._tlog = self._tlog, None
-            try:
-                tl.close()
-            except (OSError, ValueError) as exc:  # the last flush hit a full disk: counted, not raised
-                self._tlog_failed(exc)
+        self._tlog.close()
 
     async def serve(self) -> None:
         """Receive until cancelled: the fleet endpoint and, with forwarding, the tool endpoint."""
@@ -291,8 +237,8 @@ class FleetLink:
             if view.addr != addr:
                 view.addr = addr
                 self._refresh_trusted()
-            if self._tlog is not None:
-                self._tlog_write(bytes(msg.get_msgbuf()))
+            if self._tlog.writer is not None:
+                self._tlog.write(bytes(msg.get_msgbuf()))
             rejected = view.gate.rejected
             if view.handle(msg, t):
                 self.link_events.append((sysid, "up", t))
@@ -347,25 +293,6 @@ class FleetLink:
             if self.counters.event_errors == 1:
                 log.exception("fleet link: event sink failed; counted, the link goes on")
 
-    def _tlog_write(self, frame: bytes) -> None:
-        tl = self._tlog
-        if tl is None:
-            return
-        try:
-            tl.write(frame, self.wall_clock())
-        except (OSError, ValueError) as exc:
-            self._tlog = None
-            with contextlib.suppress(Exception):
-                tl.close()
-            self._tlog_failed(exc)
-
-    def _tlog_failed(self, exc: BaseException) -> None:
-        self.counters.tlog_errors += 1
-        if self.counters.tlog_errors == 1:
-            why = getattr(exc, "strerror", None) or str(exc)
-            self._event("storage_error", f"tlog {self._tlog_path}: {why}; the tlog stopped, the formation "
-                        "flies on", None, what="tlog", path=str(self._tlog_path))
-
     def _signed_ok(self, msg: Any) -> bool:
         assert self._signing is not None
         verdict = self._signing.check(msg)
@@ -379,51 +306,11 @@ class FleetLink:
         main = self._main
         if tool is None or main is None:
             return
-        # the mirror stays on the configured destinations: a datagram from any local sender must not
-        # move it (that was a way to take the tool's telemetry)
-        st = self.counters
-        for msg in tool.parser.parse(data):
-            frame = bytes(msg.get_msgbuf())
-            if tool.dedup.is_duplicate(frame, t):
-                st.from_tool_duplicates += 1
-                continue
-            target = target_system_of(msg)
-            self._tool_event(addr, msg, target, t)
-            if self.read_only:
-                st.from_tool_dropped_read_only += 1
-                continue
-            if target in (None, 0):
-                dests = [v.addr for v in self.views.values() if v.addr is not None]
-            else:
-                view = self.views.get(target)
-                if view is None or view.addr is None:
-                    st.from_tool_unroutable += 1
-                    continue
-                dests = [view.addr]
-            st.from_tool += 1
-            if self._tlog is not None:
-                self._tlog_write(frame)
+        for frame, dests in tool.route(data, addr, t, self.views, self.read_only, self.counters, self._event):
+            if self._tlog.writer is not None:
+                self._tlog.write(frame)
             for d in dests:
                 self._send_raw(main, frame, d)
-
-    def _tool_event(self, addr: Addr, msg: Any, target: int | None, t: float) -> None:
-        n = self._tool_throttle.hit(addr, t)
-        if n is None:
-            return
-        what = msg.get_type()
-        detail: dict[str, Any] = {"tool": _fmt(addr), "message": what, "target": target, "count": n,
-                                  "read_only": self.read_only}
-        if what == "PARAM_SET":
-            pid = msg.param_id
-            detail["param"] = (pid.decode("ascii", "replace") if isinstance(pid, bytes) else str(pid)
-                               ).split("\x00", 1)[0][:16]
-        elif what in ("COMMAND_LONG", "COMMAND_INT"):
-            detail["command"] = int(msg.command)
-        who = "every vehicle" if target in (None, 0) else f"vehicle {target}"
-        self._event("tool_command", f"tool {_fmt(addr)}: {what} to {who}"
-                    + (f" (+{n - 1} more since the last report)" if n > 1 else "")
-                    + (" dropped: read-only forwarding port" if self.read_only else ""),
-                    target if target not in (None, 0) and target in self.views else None, **detail)
 
     # ---------------------------------------------------------------------------- outbound
     def _send_raw(self, ep: UdpEndpoint, data: bytes, addr: Addr) -> bool:
@@ -522,8 +409,8 @@ class FleetLink:
         st = self.counters
         st.tx_messages += 1
         st.tx_bytes += len(frame)
-        if self._tlog is not None:
-            self._tlog_write(frame)
+        if self._tlog.writer is not None:
+            self._tlog.write(frame)
         return True
 
     # ----------------------------------------------------------------------------- helpers
@@ -565,6 +452,3 @@ class FleetLink:
         out, self.link_events = self.link_events, []
         return out
 
-
-def _fmt(addr: Addr | None) -> str:
-    return "none" if addr is None else f"{addr[0]}:{addr[1]}"
