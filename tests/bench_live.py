@@ -1,7 +1,7 @@
 """Benchmarks of the live ground station on loopback (``run() -> dict``; not a test file).
 
 Real processes (``vehicle-sim`` and ``gcs serve``), the ground station's own figures from its ``--report``
-JSON (:class:`gcs.service.runner.TickStats`):
+JSON (:class:`gcs.service.tick_stats.TickStats`):
 
 * ``live_tick_p50_ms`` / ``live_tick_p99_ms``: compute + send of one control tick (liveness, observers,
   law, setpoints encoded and sent to every vehicle, the run record), for 5, 50 and 100 vehicles (dicts

@@ -248,8 +248,8 @@ def test_a_rejoin_from_150_m_off_drags_no_neighbour_more_than_2_m(warm: None) ->
 
 
 def test_the_position_stream_is_requested_again_when_it_stops_while_the_link_lives(warm: None) -> None:
-    """``LiveService._keep_streams``: a vehicle heard (HEARTBEATs keep its link up) but without a
-    LOCAL_POSITION_NED for over 1 s gets SET_MESSAGE_INTERVAL again, at most every 2 s."""
+    """The service's ``FleetAcquisition.keep_streams``: a vehicle heard (HEARTBEATs keep its link up)
+    but without a LOCAL_POSITION_NED for over 1 s gets SET_MESSAGE_INTERVAL again, at most every 2 s."""
     from gcs.service.runner import LiveService
 
     cfg = build_serve_config({"link": {"listen": "127.0.0.1:0", "forward": None, "tlog_dir": None},
@@ -266,15 +266,15 @@ def test_the_position_stream_is_requested_again_when_it_stops_while_the_link_liv
         v.sample = PositionSample((0.0, 0.0, -100.0), (30.0, 0.0, 0.0), 0, 10.0 if s != 3 else 8.5, 10.0)
         for t in (9.8, 9.9, 10.0):  # up after link_recover_s of messages
             v.liveness.on_message(t)
-    svc._keep_streams(10.2)
+    svc.acquisition.keep_streams(10.2)
     assert asked == [3]  # 1.7 s without a position, link up
-    svc._keep_streams(11.0)
+    svc.acquisition.keep_streams(11.0)
     assert asked == [3]  # not again within 2 s
-    svc._keep_streams(12.5)
+    svc.acquisition.keep_streams(12.5)
     assert sorted(asked) == [1, 2, 3, 3, 4, 5]  # now everyone's positions are 2.5 s old
     svc.link.views[2].liveness.update(20.0)  # link lost: nothing to ask of it
     asked.clear()
-    svc._keep_streams(20.0)
+    svc.acquisition.keep_streams(20.0)
     assert 2 not in asked
 
 

@@ -8,8 +8,8 @@ Start-up: wait until every configured vehicle has been heard (HEARTBEAT and LOCA
 ask for the position stream at ``link.telemetry_hz``. A vehicle in another mode than GUIDED is
 re-acquired (DO_SET_MODE GUIDED, arm if needed) only with ``fleet.reacquire``; without it the service
 says which vehicle is in which mode and waits (a failsafe is never silently overridden) until the
-start-up timeout. Then the formation starts from the measured states (the leader circle through the
-leader's position and velocity).
+start-up timeout (:mod:`gcs.service.acquisition`). Then the formation starts from the measured states
+(the leader circle through the leader's position and velocity).
 
 Each tick: liveness -> :class:`FormationLoop` (observers, law, setpoints) -> a
 SET_POSITION_TARGET_LOCAL_NED per flown vehicle (position, velocity, acceleration feedforward, moved
@@ -28,7 +28,6 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -40,11 +39,13 @@ from gcs.links.fleet_link import FleetLink, FleetLinkError
 from gcs.links.gate import GateLimits
 from gcs.links.pinning import PinLimits
 from gcs.scenario.plan import InjectFault, InjectSaturation, ScenarioPlan, SetParam, SetTopology
+from gcs.service.acquisition import FleetAcquisition, ServiceError
 from gcs.service.config import ServeConfig
 from gcs.service.formation_loop import FormationLoop, TickSnapshot
 from gcs.service.recorder import RunRecorder
-from gcs.service.requests import MessageWaiter, RequestError, arm, set_message_interval, set_mode, set_param
+from gcs.service.requests import MessageWaiter, RequestError, set_mode, set_param
 from gcs.service.security_driver import SecurityDriver
+from gcs.service.tick_stats import TickStats
 
 if TYPE_CHECKING:
     from gcs.service.bus_bridge import BusBridge
@@ -57,36 +58,10 @@ __all__ = ["LiveService", "ServiceError", "TickStats"]
 log = logging.getLogger("gcs.service")
 
 _TYPE_MASK = int(ardupilot.TYPE_MASK_POS_VEL_ACC)
-_MSG_LOCAL_POSITION_NED = 32
-
-
-class ServiceError(RuntimeError):
-    """The service cannot start or go on (the message says why and what to do)."""
 
 
 class _Done(Exception):
     """The run's duration is over (or stop was requested)."""
-
-
-@dataclass
-class TickStats:
-    """Tick timing: lateness (start after the deadline) and compute+send time, both in s."""
-
-    ticks: int = 0
-    late: int = 0
-    skipped: int = 0
-    lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=30_000))
-    compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=30_000))
-
-    def percentiles_ms(self) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for name, data in (("lateness", self.lateness_s), ("compute", self.compute_s)):
-            if data:
-                arr = np.asarray(data) * 1e3
-                out[f"{name}_p50_ms"] = float(np.percentile(arr, 50))
-                out[f"{name}_p99_ms"] = float(np.percentile(arr, 99))
-                out[f"{name}_max_ms"] = float(arr.max())
-        return out
 
 
 TickHook = Callable[[TickSnapshot], None]
@@ -165,7 +140,9 @@ class LiveService:
         self.link_sinks: list[Callable[[int, str, float], None]] = []
         self.bridge: BusBridge | None = None
         self._t_open: float | None = None
-        self._stream_asked: dict[int, float] = {}
+        # start-up and the position streams; spawn looked up at call time (tests replace it)
+        self.acquisition = FleetAcquisition(cfg, self.link, self.waiter, say=say,
+                                            spawn=lambda coro: self.spawn(coro), clock=clock)
 
     # ------------------------------------------------------------------------------- run
     async def run(self, stop: asyncio.Event | None = None,
@@ -302,66 +279,11 @@ class LiveService:
         raise _Done
 
     async def _acquire(self) -> None:
-        cfg = self.cfg
-        deadline = self.clock() + cfg.fleet.startup_timeout_s
+        where = await self.acquisition.acquire()
         views = self.link.views
-        told: set[tuple[int, int]] = set()
-        requested: set[int] = set()
-        while True:
-            # heard, a position, and the link layer's verdict up (its hysteresis passed): the first
-            # tick must not see a vehicle that is still coming up as a lost one
-            missing = [s for s, v in views.items()
-                       if v.heartbeats == 0 or v.sample is None or not v.liveness.up]
-            for s in views:
-                if s not in missing and s not in requested:
-                    requested.add(s)
-                    self.spawn(self._ask_stream(s))
-            not_guided = [s for s, v in views.items()
-                          if s not in missing and v.mode != ardupilot.PlaneMode.GUIDED]
-            if not missing and not not_guided:
-                break
-            if cfg.fleet.reacquire and not_guided:
-                await asyncio.gather(*(self._reacquire(s) for s in not_guided))
-                continue
-            for s in not_guided:
-                key = (s, int(views[s].mode or -1))
-                if key not in told:
-                    told.add(key)
-                    self.say(f"gcs: vehicle {s} is in {views[s].mode_name}, not GUIDED: not flying it "
-                             "(--reacquire takes it back)")
-            if self.clock() > deadline:
-                parts = []
-                if missing:
-                    parts.append(f"vehicles {missing} not heard on udp {self.cfg.link.listen} "
-                                 "(is vehicle-sim --out pointing here?)")
-                if not_guided:
-                    parts.append("vehicles " + ", ".join(f"{s} ({views[s].mode_name})" for s in not_guided)
-                                 + " not in GUIDED (pass --reacquire to take them back)")
-                raise ServiceError(f"start-up timed out after {cfg.fleet.startup_timeout_s:g} s: "
-                                   + "; ".join(parts))
-            await asyncio.sleep(0.05)
-        where = ", ".join(f"{s}@{v.addr[0]}:{v.addr[1]}" for s, v in views.items() if v.addr)
         self.say(f"gcs: {len(views)} vehicles acquired in GUIDED: {where}")
         if self.bridge is not None:
             self.bridge.service_event("vehicle_acquired", f"{len(views)} vehicles in GUIDED: {where}")
-
-    async def _ask_stream(self, sysid: int) -> None:
-        try:
-            await set_message_interval(self.link, self.waiter, sysid, _MSG_LOCAL_POSITION_NED,
-                                       self.cfg.link.telemetry_hz)
-        except RequestError as exc:
-            log.warning("%s", exc)
-
-    async def _reacquire(self, sysid: int) -> None:
-        view = self.link.views[sysid]
-        try:
-            if not view.armed:
-                await arm(self.link, self.waiter, sysid)
-            await set_mode(self.link, self.waiter, sysid, int(ardupilot.PlaneMode.GUIDED))
-            view.mode = int(ardupilot.PlaneMode.GUIDED)  # acknowledged; the next HEARTBEAT confirms
-            self.say(f"gcs: vehicle {sysid} re-acquired in GUIDED")
-        except RequestError as exc:
-            self.say(f"gcs: vehicle {sysid}: {exc}")
 
     def spawn(self, coro: Any) -> None:
         """Run ``coro`` in the background (cancelled at shutdown)."""
@@ -421,7 +343,7 @@ class LiveService:
             if self.security is not None:
                 self.security.tick(snap, gap_s)
             if st.ticks % 25 == 0:
-                self._keep_streams(now)
+                self.acquisition.keep_streams(now)
             for hook in self.hooks:
                 hook(snap)
             st.ticks += 1
@@ -437,20 +359,6 @@ class LiveService:
         until = self.clock() + budget_s
         while self.link.rx_pending() and self.clock() < until:
             await asyncio.sleep(0)
-
-    def _keep_streams(self, now: float, silent_s: float = 1.0, every_s: float = 2.0) -> None:
-        """Re-request the position stream (SET_MESSAGE_INTERVAL) of a vehicle whose link lives but
-        whose LOCAL_POSITION_NED stopped for ``silent_s`` (a vehicle reboot, a tool that reset its
-        intervals), at most every ``every_s``."""
-        asked = self._stream_asked
-        for s, v in self.link.views.items():
-            sample = v.sample
-            if (v.liveness.up and sample is not None and now - sample.rx_s > silent_s
-                    and now - asked.get(s, -math.inf) > every_s):
-                asked[s] = now
-                self.say(f"gcs: vehicle {s}: no position for {now - sample.rx_s:.1f} s while its link "
-                         "is up: position stream requested again")
-                self.spawn(self._ask_stream(s))
 
     def _event_log_errors(self) -> int:
         el = self.bridge.event_log if self.bridge is not None else None
