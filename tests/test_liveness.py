@@ -63,7 +63,8 @@ from hypothesis import strategies as st  # noqa: E402
 from gcs.links.gap_model import GapModel, GapModelConfig  # noqa: E402
 from gcs.service.config import LinkSection  # noqa: E402
 
-ADAPTIVE = GapModelConfig()
+#: the model's own fit, below the shipped floor (0.12 s, above security.fleet_silence_s)
+ADAPTIVE = GapModelConfig(floor_s=0.06)
 PERIOD = 0.02  # 50 Hz telemetry
 
 
@@ -194,7 +195,7 @@ def test_the_fixed_timeout_is_kept_without_a_model() -> None:
 
 def test_the_config_builds_the_model_with_its_ceiling() -> None:
     cfg = LinkSection.model_validate({}).gap_model()
-    assert cfg is not None and (cfg.floor_s, cfg.ceiling_s, cfg.max_s, cfg.phi) == (0.06, 0.25, 0.5, 9.0)
+    assert cfg is not None and (cfg.floor_s, cfg.ceiling_s, cfg.max_s, cfg.phi) == (0.12, 0.25, 0.5, 9.0)
     assert LinkSection.model_validate({"link_adaptive": False}).gap_model() is None
     assert Liveness(0.2, 0.1, adaptive=cfg).timeout_s == 0.2  # the constructor's timeout is the ceiling
 
@@ -205,3 +206,23 @@ def test_the_config_builds_the_model_with_its_ceiling() -> None:
 def test_bad_model_parameters_are_refused(kw: dict[str, float]) -> None:
     with pytest.raises(ValueError):
         GapModelConfig(**kw)  # type: ignore[arg-type]
+
+
+def test_the_shipped_floor_holds_a_clean_link_at_0_12_s_and_is_checked_against_the_fleet_silence() -> None:
+    """A clean link's fit (under 0.1 s) is held at the shipped floor: every link of a stalled fleet then
+    goes down only after all of them were silent security.fleet_silence_s (one common-mode outage)."""
+    from gcs.service.config import ServeConfig, ServeConfigError, build_serve_config
+
+    cfg = LinkSection.model_validate({}).gap_model()
+    assert cfg is not None
+    lv = Liveness(0.25, 0.1, adaptive=cfg)
+    t = 0.0
+    for _ in range(2000):  # 40 s of a clean 50 Hz link
+        t += PERIOD
+        lv.on_message(t)
+        lv.update(t)
+    assert lv.timeout_s == pytest.approx(0.12)
+    assert ServeConfig.model_validate({}).link.link_timeout_floor_s > ServeConfig.model_validate(
+        {}).security.fleet_silence_s
+    with pytest.raises(ServeConfigError, match=r"floor_s .* must exceed security\.fleet_silence_s"):
+        build_serve_config({"link": {"link_timeout_floor_s": 0.08}})

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from protocol import mavlink as mav
 from protocol.link import Channel, DatagramParser, Encoder
 from protocol.mavlink import mavlink2 as ml
@@ -98,3 +100,25 @@ def test_stream_schedule_intervals_phase_and_off() -> None:
     other = Channel(OTHER, False, 1.4)  # another channel still gets the defaults
     got = [(mid, addrs) for t in (4.01, 4.02) for mid, addrs in s.collect(t, [ch, other])]
     assert got == [(hb, [OTHER]), (lpn, [OTHER])]
+
+
+def test_skipped_fleet_steps_are_flown_so_the_clock_and_the_position_stay_one_trajectory() -> None:
+    """After the fleet's scheduler skipped steps (a stalled process) the aircraft flew on: one step
+    integrates the skipped span, so the vehicle's time_boot and its position agree (a ground station
+    that checks telemetry for physical consistency saw a position jump here before)."""
+    from vehicle_sim.endpoint.link import CATCHUP_MAX_S
+
+    w = _Wire()
+    lk = w.link
+    for k in range(1, 11):  # 0.1 s of normal steps
+        lk.step(k * lk.dt)
+    st0, t0 = lk.vehicle.state, lk.vehicle.t_s
+    lk.step(t0 + 0.6)  # the scheduler skipped 59 steps
+    st1 = lk.vehicle.state
+    moved = math.hypot(st1.north_m - st0.north_m, st1.east_m - st0.east_m)
+    assert moved == pytest.approx(st0.speed_mps * 0.6, rel=0.05), moved  # ~18.6 m, not one period's 0.3 m
+    assert lk.vehicle.t_s == pytest.approx(t0 + 0.6)
+    before = lk.vehicle.state
+    lk.step(lk.vehicle.t_s + 100.0)  # a stall past the bound: at most CATCHUP_MAX_S of it is flown
+    moved = math.hypot(lk.vehicle.state.north_m - before.north_m, lk.vehicle.state.east_m - before.east_m)
+    assert moved <= before.speed_mps * 1.2 * CATCHUP_MAX_S

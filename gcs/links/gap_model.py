@@ -47,7 +47,7 @@ class GapModelConfig:
     one gap of a live link exceeds the timeout (9: at 50 Hz, 1.8e-4 false losses per link-hour if the
     model held exactly). ``ceiling_s``: the limit before the fit; ``max_s``: the hard ceiling."""
 
-    floor_s: float = 0.06
+    floor_s: float = 0.12
     ceiling_s: float = 0.25
     max_s: float = 0.5
     phi: float = 9.0

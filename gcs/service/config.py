@@ -86,8 +86,10 @@ class LinkSection(BaseModel):
     link_adaptive: bool = Field(True, description="fit each link's silence limit to its own measured "
                                 "inter-arrival gaps (gcs.links.gap_model), between link_timeout_floor_s "
                                 "and link_timeout_max_s; off: the fixed link_timeout_s")
-    link_timeout_floor_s: float = Field(0.06, gt=0.0, le=60.0,
-                                        description="the adaptive limit never goes below this, s")
+    link_timeout_floor_s: float = Field(0.12, gt=0.0, le=60.0,
+                                        description="the adaptive limit never goes below this, s; above "
+                                        "security.fleet_silence_s, so that a stalled fleet's links, all "
+                                        "silent together, are one common-mode outage, not separate losses")
     link_loss_phi: float = Field(9.0, gt=0.0, le=30.0, description="adaptive limit: -log10 of the accepted "
                                  "probability that one gap of a live link exceeds it")
     link_gap_window: int = Field(512, ge=256, le=65536,
@@ -367,6 +369,12 @@ class ServeConfig(BaseModel):
         n = len(self.fleet.followers)
         if self.control.h is not None and len(self.control.h) != n:
             raise ValueError(f"control.h has {len(self.control.h)} offsets for {n} followers")
+        floor = min(self.link.link_timeout_floor_s, self.link.link_timeout_s)
+        if self.link.link_adaptive and floor <= self.security.fleet_silence_s:
+            # a link lost before every link has been silent fleet_silence_s is an independent loss: with
+            # a lower floor one stall of the fleet process reads as several independent losses
+            raise ValueError(f"link.link_timeout_floor_s ({floor:g} s) must exceed security.fleet_silence_s "
+                             f"({self.security.fleet_silence_s:g} s)")
         from gcs.bus.settings import BusConfigError, check_endpoints  # the network rule for zenoh
 
         for name, eps in (("bus.listen", self.bus.listen_endpoints()), ("bus.connect", self.bus.connect)):

@@ -62,6 +62,9 @@ from vehicle_sim.model.vehicle import SimVehicle
 
 __all__ = ["DATAGRAM_MAX", "SendFn", "VehicleLink"]
 
+#: The longest span of skipped fleet time one step integrates (s); a longer stall loses the rest.
+CATCHUP_MAX_S = 10.0
+
 log = logging.getLogger("vehicle_sim.link")
 
 SendFn = Callable[[bytes, Addr], None]
@@ -358,9 +361,20 @@ class VehicleLink:
             self._log_error("telemetry failed")
 
     def step(self, t: float) -> None:
-        """Physics step at fleet time ``t`` (events become STATUSTEXT)."""
+        """Physics step at fleet time ``t`` (events become STATUSTEXT).
+
+        Normally one period ``dt``. After the fleet's scheduler skipped steps (the process was not
+        scheduled: a loaded host, a SIGSTOP) the aircraft flew on meanwhile: the step integrates the
+        whole skipped span (sub-stepped by the model, at most :data:`CATCHUP_MAX_S`), so the vehicle's
+        clock (time_boot) and its position stay one trajectory. Before this, the clock jumped by the
+        skipped time while the position moved one period: a ground station checking telemetry for
+        physical consistency rightly read that as a position jump (measured: 18 m after a 0.6 s stop)."""
+        dt = self.dt
+        span = t - self.vehicle.t_s
+        if span > 1.5 * dt:
+            dt = min(span, CATCHUP_MAX_S)
         try:
-            events = self.vehicle.step(t, self.dt)
+            events = self.vehicle.step(t, dt)
         except Exception:
             self.stats.step_errors += 1
             self._log_error("physics step failed")
