@@ -39,7 +39,8 @@ class Tool:
         self.codec.robust_parsing = True
         self.gcs: tuple[str, int] | None = None
         self.mode: dict[int, int] = {}
-        self.pos: list[tuple[float, int, float, float, float, float]] = []  # (rx s, sysid, n, e, vn, ve)
+        #: (rx s, sysid, n, e, vn, ve, vehicle time_boot s)
+        self.pos: list[tuple[float, int, float, float, float, float, float]] = []
 
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
@@ -57,7 +58,8 @@ class Tool:
                 if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                     self.mode[msg.get_srcSystem()] = int(msg.custom_mode)
                 elif kind == "LOCAL_POSITION_NED":
-                    self.pos.append((time.monotonic(), msg.get_srcSystem(), msg.x, msg.y, msg.vx, msg.vy))
+                    self.pos.append((time.monotonic(), msg.get_srcSystem(), msg.x, msg.y, msg.vx, msg.vy,
+                                     msg.time_boot_ms / 1000.0))
 
     @staticmethod
     def pump(seconds: float) -> None:
@@ -66,18 +68,21 @@ class Tool:
 
     def worst_follower_error(self, since: float, spacing_m: float = 10.0) -> float:
         """Largest |p_k - p_leader - h_k| (m) over the positions received since ``since`` (monotonic),
-        each follower's last sample moved along its velocity to the leader sample's arrival time."""
+        each follower's last sample moved along its velocity to the leader sample's time. Paired by the
+        vehicles' own clock (one fleet: one simulated time), not by arrival: after a stall of the fleet
+        the frames of one step arrive split around the resume, and by arrival a follower's last frame
+        from before the stall would be held against the leader's first one after it."""
         last: dict[int, tuple[float, float, float, float, float]] = {}
         worst = 0.0
-        for rx, sid, n, e, vn, ve in self.pos:
-            last[sid] = (rx, n, e, vn, ve)
+        for rx, sid, n, e, vn, ve, boot in self.pos:
+            last[sid] = (boot, n, e, vn, ve)
             if sid != 1 or rx < since:
                 continue
             for k in range(2, 6):
                 f = last.get(k)
-                if f is None or rx - f[0] > 0.1:
+                if f is None or abs(boot - f[0]) > 0.1:
                     continue
-                dt = rx - f[0]
+                dt = boot - f[0]
                 h = spacing_m * (k - 1)
                 worst = max(worst, math.hypot(f[1] + f[3] * dt - n - h, f[2] + f[4] * dt - e - h))
         return worst
@@ -140,7 +145,13 @@ def events(log: Path) -> list[dict[str, Any]]:
 
 
 def decisions(log: Path) -> list[tuple[str, int | None]]:
-    skip = {"service_started", "service_stopped", "bus_connected", "vehicle_acquired", "vehicle_lost"}
+    """The schema's decisions and the service events that say something went wrong (the gate, a
+    duplicate sysid, a vehicle or storage error); not the routine service events (started, acquired,
+    a link verdict, a tool's command through the forwarding port)."""
+    from protocol.messages import SERVICE_EVENT_KINDS
+
+    skip = SERVICE_EVENT_KINDS - {"implausible_telemetry", "duplicate_sysid", "vehicle_error",
+                                  "storage_error"}
     return [(e["kind"], e.get("sysid")) for e in events(log) if e["kind"] not in skip]
 
 
