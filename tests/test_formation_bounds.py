@@ -102,7 +102,7 @@ def test_the_service_config_carries_the_bounds() -> None:
     assert svc.loop.ctl.accel_limits == AccelLimits(5.0, 3.5, 1.0)
     assert svc.loop.ctl.max_gap == (4.0, 3.0) and svc.loop.max_extrapolation_s == 0.05
     lv = svc.link.views[2].liveness
-    assert lv.model is not None and lv.model.cfg.floor_s == 0.06 and lv.model.cfg.ceiling_s == 0.25
+    assert lv.model is not None and lv.model.cfg.floor_s == 0.12 and lv.model.cfg.ceiling_s == 0.25
     assert ControlSection.model_validate({"accel_limits": False}).limits() is None
     with pytest.raises(ValueError, match="max_reference_gap"):
         ControlSection.model_validate({"max_reference_gap": [0.0, 1.0]})

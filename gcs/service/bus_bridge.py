@@ -173,6 +173,8 @@ class BusBridge:
                     self.event_log.close()
 
     def _on_connectivity(self, connected: bool) -> None:
+        if getattr(self, "_closed", False):  # a reconnect racing the shutdown: service_stopped stays last
+            return
         kind = "bus_connected" if connected else "bus_disconnected"
         self.service_event(kind, "zenoh session " + ("connected" if connected else "lost its router/peers"))
 
