@@ -19,7 +19,7 @@ from pathlib import Path
 MODULES = ("tests.bench_synthesis", "tests.bench_control", "tests.bench_vehicle", "tests.bench_attack",
            "tests.bench_live", "tests.bench_security", "tests.bench_security_live", "tests.bench_zenoh",
            "tests.bench_formation", "tests.bench_link_loss", "tests.bench_bus_auth", "tests.bench_gcs_rx",
-           "tests.bench_gcs_memory")
+           "tests.bench_gcs_memory", "tests.bench_outage")
 
 
 def main(argv: list[str] | None = None) -> int:
