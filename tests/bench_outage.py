@@ -14,12 +14,12 @@ from __future__ import annotations
 import json
 import os
 import signal
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from tests.live_helpers import Proc, start_fleet, start_gcs
+from tests.bench_security_live import formation
+from tests.live_helpers import Proc
 
 STALLS_S = (0.3, 0.6, 2.0)
 SETTLE_S = 10.0
@@ -41,37 +41,23 @@ def _stall(proc: Proc, length_s: float) -> None:
 
 def common_mode_outages() -> dict[str, Any]:
     out: dict[str, Any] = {}
-    with tempfile.TemporaryDirectory(prefix="bench-outage-") as tmp:
-        log = Path(tmp) / "events.jsonl"
-        cfg = Path(tmp) / "serve.toml"
-        cfg.write_text(f"[bus]\nenabled = false\n[security]\nevent_log = '{log}'\n")
-        procs: list[Proc] = []
-        try:
-            gcs, port = start_gcs("--config", str(cfg), "--listen", "127.0.0.1:0", "--no-forward",
-                                  "--no-tlog")
-            procs.append(gcs)
-            fleet, _, _ = start_fleet("--count", "5", "--base-port", "0", "--out", f"127.0.0.1:{port}")
-            procs.append(fleet)
-            gcs.wait_line(r"^gcs: formation started", 30.0)
-            time.sleep(SETTLE_S)
-            for name, proc in (("gcs", gcs), ("fleet", fleet)):
-                for length in STALLS_S:
-                    before = len(_events(log))
-                    _stall(proc, length)
-                    time.sleep(AFTER_S)
-                    new = _events(log)[before:]
-                    outages = [e for e in new if e["kind"] == "common_mode_outage"]
-                    out[f"{name}_{length:g}s"] = {
-                        "stall_s": length,
-                        "outages": len(outages),
-                        "source": [e["detail"].get("source") for e in outages],
-                        "reported_s": [e["detail"].get("length_s") for e in outages],
-                        "wrong_decisions": sum(1 for e in new if e["kind"] in WRONG),
-                        "goal": "1 outage of the stalled process's source, 0 wrong decisions",
-                    }
-        finally:
-            for p in reversed(procs):
-                p.kill()
+    with formation("bench-outage-") as (gcs, fleet, _ctl, log):
+        time.sleep(SETTLE_S)
+        for name, proc in (("gcs", gcs), ("fleet", fleet)):
+            for length in STALLS_S:
+                before = len(_events(log))
+                _stall(proc, length)
+                time.sleep(AFTER_S)
+                new = _events(log)[before:]
+                outages = [e for e in new if e["kind"] == "common_mode_outage"]
+                out[f"{name}_{length:g}s"] = {
+                    "stall_s": length,
+                    "outages": len(outages),
+                    "source": [e["detail"].get("source") for e in outages],
+                    "reported_s": [e["detail"].get("length_s") for e in outages],
+                    "wrong_decisions": sum(1 for e in new if e["kind"] in WRONG),
+                    "goal": "1 outage of the stalled process's source, 0 wrong decisions",
+                }
     return out
 
 

@@ -11,11 +11,13 @@ both on the service's clock. Goal (issue 13): median <= 0.15 s on a clean link, 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import statistics
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +44,15 @@ def _wait(pred: Any, timeout: float, what: str) -> Any:
     return value
 
 
-def link_cut_to_topology(cuts: int = CUTS) -> dict[str, Any]:
-    with tempfile.TemporaryDirectory(prefix="bench-security-") as tmp:
+@contextlib.contextmanager
+def formation(prefix: str, security: str = "") -> Iterator[tuple[Proc, Proc, int, Path]]:
+    """A 5-vehicle fleet and ``gcs serve`` (Zenoh off, the event log in a temporary folder, extra
+    ``[security]`` lines ``security``) on loopback, flying; (gcs, fleet, control port, event log).
+    Both processes are killed on exit."""
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
         log = Path(tmp) / "events.jsonl"
         cfg = Path(tmp) / "serve.toml"
-        cfg.write_text(f"[bus]\nenabled = false\n[security]\nevent_log = '{log}'\nrejoin_after_s = 1.0\n")
+        cfg.write_text(f"[bus]\nenabled = false\n[security]\nevent_log = '{log}'\n{security}")
         procs: list[Proc] = []
         try:
             gcs, port = start_gcs("--config", str(cfg), "--listen", "127.0.0.1:0", "--no-forward",
@@ -57,24 +63,29 @@ def link_cut_to_topology(cuts: int = CUTS) -> dict[str, Any]:
             procs.append(fleet)
             assert ctl is not None
             gcs.wait_line(r"^gcs: formation started", 30.0)
-            # settle: the start-up (synthesis, the first ticks, gc.freeze) is out of each link's window of
-            # gaps (512, about 5 s of datagrams) before the first cut
-            time.sleep(SETTLE_S)
-            latencies, limits = [], []
-            for i in range(cuts):
-                control(ctl, "cut 5")
-                lost = _wait(lambda n=i: _of(log, "link_lost", 5)[n:], 5.0, "link_lost decision")[0]
-                vl = _of(log, "vehicle_lost", 5)[i]
-                latencies.append(lost["t_s"] - vl["detail"]["last_frame_s"])
-                limits.append(vl["detail"].get("limit_s", math.nan))
-                control(ctl, "restore 5")
-                # a short cut resumes at once (link_restored); a flapping one rejoins staged (rejoin)
-                _wait(lambda n=i: (_of(log, "rejoin", 5) + _of(log, "link_restored", 5))[n:], 10.0,
-                      "rejoin or link_restored")
-                time.sleep(0.5)
+            yield gcs, fleet, ctl, log
         finally:
             for p in reversed(procs):
                 p.kill()
+
+
+def link_cut_to_topology(cuts: int = CUTS) -> dict[str, Any]:
+    with formation("bench-security-", "rejoin_after_s = 1.0\n") as (_gcs, _fleet, ctl, log):
+        # settle: the start-up (synthesis, the first ticks, gc.freeze) is out of each link's window of
+        # gaps (512, about 5 s of datagrams) before the first cut
+        time.sleep(SETTLE_S)
+        latencies, limits = [], []
+        for i in range(cuts):
+            control(ctl, "cut 5")
+            lost = _wait(lambda n=i: _of(log, "link_lost", 5)[n:], 5.0, "link_lost decision")[0]
+            vl = _of(log, "vehicle_lost", 5)[i]
+            latencies.append(lost["t_s"] - vl["detail"]["last_frame_s"])
+            limits.append(vl["detail"].get("limit_s", math.nan))
+            control(ctl, "restore 5")
+            # a short cut resumes at once (link_restored); a flapping one rejoins staged (rejoin)
+            _wait(lambda n=i: (_of(log, "rejoin", 5) + _of(log, "link_restored", 5))[n:], 10.0,
+                  "rejoin or link_restored")
+            time.sleep(0.5)
     return {"median": round(statistics.median(latencies), 4), "min": round(min(latencies), 4),
             "max": round(max(latencies), 4), "n": len(latencies), "goal_s": 0.15,
             "limit_median_s": round(statistics.median(limits), 4), "limits_s": limits}
