@@ -12,7 +12,7 @@ from gcs.control.topology import Topology, TopologyError, preset
 from .checks import check_interval
 from .recovery import restore_leader, start_rejoin
 from .state import SchemaState
-from .types import CommandMode, Decision, DecisionKind, SecurityCommandError, Status
+from .types import Decision, DecisionKind, SecurityCommandError, Status
 
 __all__ = ["cmd_isolate", "cmd_rejoin", "cmd_set_topology", "report_gain_failed", "report_gain_updated"]
 
@@ -60,14 +60,8 @@ def cmd_isolate(ss: SchemaState, t_s: float, sysid: int) -> Decision:
     if st is Status.ISOLATED:
         raise SecurityCommandError(f"isolate: follower {sysid} is already isolated")
     ss.commit_time(t)
-    ss.status[k] = Status.ISOLATED
-    ss.commanded[sysid] = (ss.config.isolate_mode, t)
-    return ss.regraph(
-        t, _K.OPERATOR_ISOLATE, sysid,
-        f"operator: isolate follower {sysid} (node {k + 1}, was {st.value}); "
-        f"commanded to mode {ss.config.isolate_mode}",
-        (CommandMode(sysid, ss.config.isolate_mode),),
-    )
+    return ss.isolate(t, k, _K.OPERATOR_ISOLATE,
+                      f"operator: isolate follower {sysid} (node {k + 1}, was {st.value}); ")
 
 
 def cmd_rejoin(ss: SchemaState, t_s: float, sysid: int) -> Decision:

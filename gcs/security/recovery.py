@@ -234,15 +234,11 @@ def rejoin_timeout(ss: SchemaState, t: float, k: int) -> Decision:
     """A REJOINING follower still not near its slot after ``rejoin_timeout_s``: it is not
     converging (a fault, not a recovery): ISOLATED, commanded to ``isolate_mode``."""
     cfg = ss.config
-    sid = ss.followers[k]
-    ss.status[k] = Status.ISOLATED
-    ss.commanded[sid] = (cfg.isolate_mode, t)
-    return ss.regraph(
-        t, _K.ISOLATE, sid,
-        f"follower {sid} (node {k + 1}): rejoining for {t - ss.rejoin_at[k]:.1f} s without coming "
-        f"within {cfg.rejoin_radius_m:g} m of its slot (> rejoin_timeout_s {cfg.rejoin_timeout_s:g}): "
-        f"not converging; isolated, commanded to mode {cfg.isolate_mode}",
-        (CommandMode(sid, cfg.isolate_mode),))
+    return ss.isolate(
+        t, k, _K.ISOLATE,
+        f"follower {ss.followers[k]} (node {k + 1}): rejoining for {t - ss.rejoin_at[k]:.1f} s without "
+        f"coming within {cfg.rejoin_radius_m:g} m of its slot (> rejoin_timeout_s "
+        f"{cfg.rejoin_timeout_s:g}): not converging; isolated, ")
 
 
 def rejoin_complete(ss: SchemaState, t: float, k: int) -> Decision:

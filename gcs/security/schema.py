@@ -62,7 +62,7 @@ from .recovery import (
 )
 from .rewiring import covered, sparser
 from .state import IN_GRAPH, SchemaState
-from .types import CommandMode, Decision, DecisionKind, SecurityCommandError, Status, TickObs
+from .types import Decision, DecisionKind, SecurityCommandError, Status, TickObs
 
 __all__ = ["SecuritySchema"]
 
@@ -320,16 +320,11 @@ def _ace_rule(ss: SchemaState, t: float, ace: float, total: float, best: int,
     head = f"ACE {ace:.4g} m^2 s > ace_threshold {cfg.ace_threshold:g}"
     share = best_e / total if best >= 0 and total > 0 else 0.0
     if best >= 0 and share > cfg.dominance_share:
-        sid = ss.followers[best]
-        ss.status[best] = Status.ISOLATED
-        ss.commanded[sid] = (cfg.isolate_mode, t)
-        return ss.regraph(
-            t, _K.ISOLATE, sid,
-            f"{head}; follower {sid} (node {best + 1}) holds {share:.0%} of the entries "
+        return ss.isolate(
+            t, best, _K.ISOLATE,
+            f"{head}; follower {ss.followers[best]} (node {best + 1}) holds {share:.0%} of the entries "
             f"({best_e:.4g} of {total:.4g} m^2 s, > dominance_share {cfg.dominance_share:.0%}): "
-            f"isolated, commanded to mode {cfg.isolate_mode}",
-            (CommandMode(sid, cfg.isolate_mode),), ace=ace,
-        )
+            "isolated, ", ace=ace)
     if sparser(ss.base, ss.dense):
         old = ss.base
         ss.base = ss.dense

@@ -18,7 +18,7 @@ from gcs.control.topology import Topology, preset
 from .checks import check_time, fmt_spectrum
 from .config import SecurityConfig
 from .rewiring import covered, covering_interval, rewire, same_graph
-from .types import Action, Decision, DecisionKind, Resynthesize, SecurityCommandError, Status
+from .types import Action, CommandMode, Decision, DecisionKind, Resynthesize, SecurityCommandError, Status
 
 __all__ = ["IN_GRAPH", "SchemaState"]
 
@@ -65,6 +65,17 @@ class SchemaState:
         self.outage_ok_since: float | None = None  # in an outage: every member up, ticks on time since
         self.quiet_until = -math.inf  # no ACE decision before (a hand-back or an outage settling)
         self.over_since: float | None = None  # ACE over the threshold continuously since
+
+    def isolate(self, t: float, k: int, kind: DecisionKind, reason: str,
+                ace: float | None = None) -> Decision:
+        """Follower ``k`` (index) ISOLATED and commanded to ``isolate_mode``; ``reason`` gets the mode
+        appended. One place for the fault rule, the rejoin timeout and the operator's isolate."""
+        sid = self.followers[k]
+        mode = self.config.isolate_mode
+        self.status[k] = Status.ISOLATED
+        self.commanded[sid] = (mode, t)
+        return self.regraph(t, kind, sid, f"{reason}commanded to mode {mode}", (CommandMode(sid, mode),),
+                            ace=ace)
 
     def regraph(self, t: float, kind: DecisionKind, sysid: int | None, reason: str,
                  actions: tuple[Action, ...], ace: float | None = None, change: bool = False,
